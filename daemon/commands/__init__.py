@@ -1,0 +1,13 @@
+"""Sub-commands of ``paretochair``; each module exposes ``register(subparsers)``."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+from . import version
+
+Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
+
+#: Registration functions, in the order ``paretochair --help`` lists them.
+COMMANDS: tuple[Register, ...] = (version.register,)

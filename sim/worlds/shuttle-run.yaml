@@ -1,0 +1,41 @@
+# The shuttle-run course of paper §4.2 (Fig. 6, right): race between S and G, repeatedly,
+# without touching anything, using little power.
+#
+# The paper publishes no dimensions; these are our assumption. A 12 m x 3 m corridor with
+# two wall-mounted blocks on alternate sides and a free-standing pillar between them, so a
+# leg S -> G needs two swerves. One leg (one goal reached) is about 10.5 m of path; at
+# the 0.6 m/s cap it takes about 18 s plus about 4 s for the turn on the spot at
+# 45 deg/s, about 22 s per leg: a 20,000-step trial (1000 s at 20 Hz) leaves room for
+# about 45 legs, so the paper's simulated best of 13 laps is comfortably possible.
+version: 1
+name: shuttle-run
+description: Corridor 12 m x 3 m, blocks on alternate walls and a pillar; S at the west end, G at the east end.
+control_period: 0.05
+obstacles:
+  # outer walls, 0.2 m thick, interior x in [0, 12], y in [0, 3]
+  - box: {center: [6.0, -0.1], size: [12.4, 0.2]}
+  - box: {center: [6.0, 3.1], size: [12.4, 0.2]}
+  - box: {center: [-0.1, 1.5], size: [0.2, 3.0]}
+  - box: {center: [12.1, 1.5], size: [0.2, 3.0]}
+  # a block on the south wall, a pillar in the middle, a block on the north wall
+  - box: {center: [4.0, 0.55], size: [0.8, 1.1]}
+  - box: {center: [6.0, 1.5], size: [0.4, 0.4]}
+  - box: {center: [8.0, 2.45], size: [0.8, 1.1]}
+start: {pose: [1.0, 1.5, 0.0]}
+goal: {position: [11.0, 1.5], radius: 0.5}
+chair:
+  footprint: {circle: {radius: 0.3}}
+  v_max: 0.6
+  omega_max_deg: 45
+  accel_max: 0.5
+  alpha_max_deg: 90
+  wheel_base: 0.4
+laser:
+  range: 4.0
+  fov_deg: 180
+  segments: 5
+  rays_per_segment: 8
+  mount: [0.2, 0.0]
+noise:
+  range_std: 0.0
+  odometry_std: 0.0

@@ -1,0 +1,462 @@
+"""The Pareto set file: round trips, every refusal, signing, atomic writes (DESIGN.md §3)."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from paretochair.policies.errors import ParetoSetError
+from paretochair.policies.paretoset import ChairLimits
+from paretochair.policies.setfile import (
+    FORMAT,
+    canonical_json,
+    check_compatible,
+    decode_set,
+    digest,
+    encode_set,
+    key_id,
+    load_key,
+    load_set_file,
+    read_set,
+    stale_temp_files,
+    write_set,
+)
+
+from .setgen import assert_sets_equal, fsc_set, pareto_sets, shuttle_set
+
+KEY = b"k" * 32
+
+
+# ------------------------------------------------------------------ round trips
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(pset=pareto_sets())
+def test_round_trip_is_exact_for_random_sets(pset):
+    loaded = decode_set(encode_set(pset), "mem")
+    assert_sets_equal(loaded.pset, pset)
+    assert loaded.sha256 == digest(pset)
+    assert loaded.key_id is None
+    assert not loaded.verified
+
+
+@settings(max_examples=15, deadline=None)
+@given(pset=pareto_sets(), signed=st.booleans())
+def test_file_round_trip_through_disk(tmp_path_factory, pset, signed):
+    path = tmp_path_factory.mktemp("rt") / "set.json"
+    key = KEY if signed else None
+    assert write_set(path, pset, key) == digest(pset)
+    loaded = load_set_file(path, key)
+    assert_sets_equal(loaded.pset, pset)
+    assert loaded.verified == signed
+
+
+def test_edge_floats_survive_bit_exact(tmp_path):
+    pset = shuttle_set(n=4)
+    values = pset.values.copy()
+    values[0] = [-0.0, 5e-324, 1.7976931348623157e308]
+    values[1] = [0.1 + 0.2, -1e-310, 2.0**-1074 * 3]
+    edge = replace(pset, values=values)
+    write_set(tmp_path / "s.json", edge)
+    assert_sets_equal(read_set(tmp_path / "s.json"), edge)
+
+
+def test_both_kinds_and_no_constraints(tmp_path):
+    for pset in (shuttle_set(), fsc_set()):
+        write_set(tmp_path / "s.json", pset)
+        assert_sets_equal(read_set(tmp_path / "s.json"), pset)
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert doc["content"]["policy"]["kind"] == "fsc"
+    assert doc["content"]["constraints"] == []
+    assert doc["content"]["control_period"] is None
+
+
+def test_file_is_self_describing_json(tmp_path):
+    write_set(tmp_path / "s.json", shuttle_set(n=3))
+    doc = json.loads((tmp_path / "s.json").read_text(encoding="utf-8"))
+    assert doc["format"] == FORMAT
+    assert doc["version"] == 1
+    content = doc["content"]
+    assert [o["name"] for o in content["objectives"]] == ["laps", "power", "speed"]
+    assert content["objectives"][1] == {
+        "name": "power",
+        "sense": "min",
+        "unit": "J",
+        "description": "energy spent driving",
+    }
+    assert content["policy"]["inputs"][0] == {"name": "range_0", "full_scale": 4.0, "unit": "m"}
+    assert content["policy"]["outputs"][0]["high"] == 0.6
+    assert content["limits"]["v_max"] == 0.6
+    assert set(content["policies"][0]) == {"params", "mean", "std", "violations"}
+    assert set(content["policies"][0]["mean"]) == {"laps", "power", "speed"}
+    assert doc["sha256"] == hashlib.sha256(canonical_json(content)).hexdigest()
+
+
+def test_provenance_values_json_cannot_store_exactly_are_refused():
+    pset = shuttle_set(n=2)
+    bad = replace(pset, provenance=replace(pset.provenance, config={"bounds": (1, 2)}))
+    with pytest.raises(ParetoSetError, match=r"config\['bounds'\] is a tuple"):
+        encode_set(bad)
+    bad = replace(pset, provenance=replace(pset.provenance, config={"x": math.nan}))
+    with pytest.raises(ParetoSetError, match="finite"):
+        encode_set(bad)
+    not_str_keys: dict = {1: "a"}
+    bad = replace(pset, provenance=replace(pset.provenance, config=not_str_keys))
+    with pytest.raises(ParetoSetError, match="keys must be strings"):
+        encode_set(bad)
+
+
+# ------------------------------------------------------------------ refusals
+
+
+def _doc(pset=None) -> dict:
+    return json.loads(encode_set(pset or shuttle_set(n=4)))
+
+
+def _seal(doc: dict) -> bytes:
+    """Recompute the checksum so that a test reaches the content checks."""
+    doc["sha256"] = hashlib.sha256(canonical_json(doc["content"])).hexdigest()
+    return json.dumps(doc, allow_nan=True).encode()
+
+
+def _refused(data: bytes, match: str, key: bytes | None = None) -> str:
+    with pytest.raises(ParetoSetError, match=match) as info:
+        decode_set(data, "set.json", key)
+    assert str(info.value).startswith("set.json: ")
+    return str(info.value)
+
+
+def test_truncated_file_is_refused_at_every_cut(tmp_path):
+    data = encode_set(shuttle_set(n=2))
+    rng = np.random.default_rng(0)
+    for cut in [0, 1, *rng.integers(2, len(data) - 2, 25), len(data) - 2]:
+        path = tmp_path / "cut.json"
+        path.write_bytes(data[:cut])
+        with pytest.raises(ParetoSetError, match=r"truncated|empty"):
+            read_set(path)
+
+
+def test_not_json_not_utf8_and_duplicate_keys_are_refused():
+    _refused(b"paretochair but not json", "invalid JSON")
+    _refused(b"\xff\xfe{}", "not UTF-8")
+    _refused(b'{"format": 1, "format": 2}', "appears twice")
+    _refused(b"[1, 2]", "top level is a list")
+
+
+def test_wrong_format_name_or_version_is_refused_naming_readable_versions():
+    doc = _doc()
+    doc["format"] = "something-else"
+    _refused(_seal(doc), "format is 'something-else'")
+    doc = _doc()
+    doc["version"] = 2
+    message = _refused(_seal(doc), "version 2 cannot be read")
+    assert "reads version 1" in message
+    doc["version"] = "1"
+    _refused(_seal(doc), "version '1' cannot be read")
+
+
+def test_missing_and_unknown_keys_are_named():
+    doc = _doc()
+    del doc["content"]["policies"][2]["std"]
+    _refused(_seal(doc), r"content\.policies\[2\] is missing the key 'std'")
+    doc = _doc()
+    doc["content"]["policies"][1]["mean"]["colour"] = 1.0
+    _refused(_seal(doc), r"content\.policies\[1\]\.mean has the unknown key 'colour'")
+    doc = _doc()
+    del doc["content"]["policies"][0]["mean"]["power"]
+    _refused(_seal(doc), r"content\.policies\[0\]\.mean is missing the key 'power'")
+    doc = _doc()
+    doc["content"]["extra"] = {}
+    _refused(_seal(doc), r"content has the unknown key 'extra'")
+    doc = _doc()
+    doc["comment"] = "hi"
+    _refused(_seal(doc), "the envelope has the unknown key 'comment'")
+    doc = _doc()
+    del doc["content"]["limits"]["v_max"]
+    _refused(_seal(doc), r"content\.limits is missing the key 'v_max'")
+    doc = _doc()
+    doc["content"]["policy"]["inputs"][0]["offset"] = 0
+    _refused(_seal(doc), r"content\.policy\.inputs\[0\] has the unknown key 'offset'")
+
+
+def test_mismatched_shapes_are_named():
+    doc = _doc()
+    doc["content"]["policies"][3]["params"].pop()
+    _refused(_seal(doc), r"content\.policies\[3\]\.params has 43 values, the rnn spec needs 44")
+    doc = _doc(fsc_set())
+    doc["content"]["policies"][1]["params"].append(0.5)
+    _refused(_seal(doc), r"policies\[1\]\.params has 17 values, the fsc spec needs 16")
+    doc = _doc()
+    doc["content"]["policy"]["n_hidden"] = 5
+    _refused(_seal(doc), r"policies\[0\]\.params has 44 values, the rnn spec needs 60")
+    doc = _doc()  # a huge claimed network is refused before anything is sized from it
+    doc["content"]["policy"]["n_hidden"] = 10**9
+    _refused(_seal(doc), r"params has 44 values, the rnn spec needs 1000000007000000000")
+
+
+def test_nan_and_infinity_are_refused_with_their_place():
+    doc = _doc()
+    doc["content"]["policies"][2]["mean"]["laps"] = math.nan
+    _refused(_seal(doc), r"content\.policies\[2\]\.mean\.laps is nan; every number must be finite")
+    doc = _doc()
+    doc["content"]["policies"][0]["params"][7] = math.inf
+    _refused(_seal(doc), r"content\.policies\[0\]\.params\[7\] is inf")
+    doc = _doc()
+    doc["content"]["provenance"]["config"]["x"] = [1, -math.inf]
+    _refused(_seal(doc), r"content\.provenance\.config\.x\[1\] is -inf")
+    # a number too large for a float parses to infinity: refused the same way
+    doc = _doc()
+    data = _seal(doc).replace(b'"control_period": 0.05', b'"control_period": 1e999')
+    data = _seal(json.loads(data))
+    _refused(data, r"content\.control_period is inf")
+
+
+def test_wrong_types_and_values_are_named():
+    cases = [
+        (
+            ("policies", 0, "std", "laps"),
+            -1.0,
+            r"policies\[0\]\.std\.laps is -1\.0; it must be >= 0",
+        ),
+        (("policies", 1, "violations", "collisions"), -2.0, r"violations\.collisions is -2\.0"),
+        (("policies", 0, "params", 0), "1.0", r"params\[0\] must be a number, got a string"),
+        (("policies", 0, "params", 0), True, r"params\[0\] must be a number, got a boolean"),
+        (("objectives", 0, "sense"), "up", r"objectives\[0\]\.sense is 'up'"),
+        (("objectives", 1, "name"), "laps", r"objectives\[1\]\.name repeats the objective name"),
+        (("objectives", 0, "name"), "2fast", r"objectives\[0\] is invalid: objective name"),
+        (("policy", "kind"), "mlp", r"policy\.kind is 'mlp'; this build knows 'rnn' and 'fsc'"),
+        (("policy", "n_hidden"), 2.0, r"policy\.n_hidden must be an integer, got a number"),
+        (("control_period",), 0.0, r"control_period is 0\.0; it must be > 0"),
+        (("control_period",), None, r"control_period is null, but an rnn set must state it"),
+        (("limits",), None, r"limits is null, but an rnn set must state them"),
+        (("limits", "v_max"), -1, r"limits\.v_max is -1\.0; it must be > 0"),
+        (("provenance", "evaluations"), -5, r"provenance\.evaluations is -5"),
+        (("provenance", "config"), [], r"provenance\.config must be an object, got a list"),
+        (("policy", "outputs", 0, "low"), 1.0, r"content\.policy is invalid: .*low < high"),
+        (("policies",), [], r"content\.policies is empty"),
+        (("objectives",), [], r"content\.objectives is empty"),
+    ]
+    for keys, value, match in cases:
+        doc = _doc()
+        node = doc["content"]
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = value
+        _refused(_seal(doc), match)
+
+
+def test_bad_checksum_means_corruption():
+    data = encode_set(shuttle_set(n=3))
+    # flip one digit of one value: still valid JSON, different content
+    text = data.decode()
+    doc = json.loads(text)
+    value = repr(doc["content"]["policies"][1]["mean"]["power"])
+    assert value in text
+    flipped = value[:-1] + ("1" if value[-1] != "1" else "2")
+    _refused(
+        text.replace(value, flipped, 1).encode(), "checksum mismatch: the content is corrupted"
+    )
+    doc["sha256"] = "0" * 63
+    _refused(json.dumps(doc).encode(), "sha256 must be 64 lowercase hex")
+
+
+def test_pretty_printing_does_not_change_the_checksum():
+    doc = json.loads(encode_set(shuttle_set(n=2)))
+    compact = json.dumps(doc, separators=(",", ":")).encode()
+    assert decode_set(compact, "c").sha256 == doc["sha256"]
+
+
+# ------------------------------------------------------------------ signing
+
+
+def test_signed_file_verifies_with_its_key_and_refuses_others():
+    pset = shuttle_set(n=3)
+    data = encode_set(pset, KEY)
+    loaded = decode_set(data, "set.json", KEY)
+    assert loaded.verified
+    assert loaded.key_id == key_id(KEY)
+    unverified = decode_set(data, "set.json")  # no key configured: readable, not verified
+    assert unverified.key_id == key_id(KEY)
+    assert not unverified.verified
+    _refused(data, "signed with key .* but the configured key is", key=b"x" * 32)
+
+
+def test_unsigned_file_is_refused_when_a_key_is_configured():
+    _refused(encode_set(shuttle_set(n=2)), "not signed, but a signing key is configured", KEY)
+
+
+def test_tampered_signed_file_is_refused_even_with_a_fixed_checksum():
+    doc = json.loads(encode_set(shuttle_set(n=3), KEY))
+    doc["content"]["policies"][0]["mean"]["laps"] = 13.0  # the attacker re-seals the checksum
+    data = _seal(doc)
+    assert decode_set(data, "x").pset.values[0, 0] == 13.0  # checksum alone cannot tell
+    _refused(data, "bad signature: the content was changed after signing", KEY)
+    doc = json.loads(encode_set(shuttle_set(n=3), KEY))
+    doc["signature"]["alg"] = "none"
+    _refused(_seal(doc), "signature.alg is 'none'", KEY)
+    doc = json.loads(encode_set(shuttle_set(n=3), KEY))
+    doc["signature"] = None  # stripping the signature does not help either
+    _refused(_seal(doc), "not signed", KEY)
+
+
+def test_signature_binds_the_format_version():
+    doc = json.loads(encode_set(shuttle_set(n=2), KEY))
+    mac = doc["signature"]["value"]
+    plain = hmac.new(KEY, canonical_json(doc["content"]), hashlib.sha256).hexdigest()
+    assert mac != plain  # domain-separated: format and version are part of what is signed
+
+
+def test_load_key_refuses_empty_short_and_world_readable(tmp_path):
+    good = tmp_path / "good.key"
+    good.write_bytes(b"0123456789abcdef0123456789abcdef\n")
+    good.chmod(0o600)
+    assert load_key(good) == b"0123456789abcdef0123456789abcdef"
+    good.chmod(0o640)
+    assert load_key(good) == b"0123456789abcdef0123456789abcdef"
+    loose = tmp_path / "loose.key"
+    loose.write_bytes(b"0123456789abcdef0123456789abcdef")
+    loose.chmod(0o644)
+    with pytest.raises(ParetoSetError, match="other users may read or write it"):
+        load_key(loose)
+    empty = tmp_path / "empty.key"
+    empty.write_bytes(b"\n")
+    empty.chmod(0o600)
+    with pytest.raises(ParetoSetError, match="the key is empty"):
+        load_key(empty)
+    short = tmp_path / "short.key"
+    short.write_bytes(b"abc")
+    short.chmod(0o600)
+    with pytest.raises(ParetoSetError, match="3 bytes, at least 16"):
+        load_key(short)
+    with pytest.raises(ParetoSetError, match="cannot read"):
+        load_key(tmp_path / "missing.key")
+    with pytest.raises(ParetoSetError, match="not a regular file"):
+        load_key(tmp_path)
+
+
+# ------------------------------------------------------------------ compatibility
+
+
+def test_check_compatible_names_each_mismatch():
+    pset = shuttle_set(n=2)
+    check_compatible(pset, 0.05, ChairLimits())
+    check_compatible(pset, 1 / 20, ChairLimits(omega_max=math.pi / 4))
+    with pytest.raises(ParetoSetError) as info:
+        check_compatible(pset, 0.02, ChairLimits(v_max=0.5, alpha_max=2.0))
+    message = str(info.value)
+    assert "control period 0.05 s in the set, 0.02 s here" in message
+    assert "v_max 0.6 m/s in the set, 0.5 m/s here" in message
+    assert "alpha_max 1.5 rad/s² in the set, 2.0 here" not in message
+    assert "alpha_max 1.5 rad/s² in the set, 2.0 rad/s² here" in message
+    assert "omega_max" not in message
+    with pytest.raises(ParetoSetError, match=r"no control period.*no chair limits"):
+        check_compatible(fsc_set(), 0.05, ChairLimits())
+
+
+# ------------------------------------------------------------------ atomic writes
+
+
+def test_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
+    target = tmp_path / "set.json"
+    old = shuttle_set(seed=1)
+    write_set(target, old)
+    blocker = tmp_path / "dir.json"
+    blocker.mkdir()  # os.replace onto a directory fails after the temp file was written
+    with pytest.raises(ParetoSetError, match="cannot write"):
+        write_set(blocker, shuttle_set(seed=2))
+    assert stale_temp_files(tmp_path, "dir.json") == []
+    assert_sets_equal(read_set(target), old)
+    with pytest.raises(ParetoSetError, match="cannot write"):
+        write_set(tmp_path / "missing" / "set.json", old)
+
+
+def test_rewrite_keeps_permissions(tmp_path):
+    target = tmp_path / "set.json"
+    write_set(target, shuttle_set(seed=1))
+    target.chmod(0o640)
+    write_set(target, shuttle_set(seed=2))
+    assert target.stat().st_mode & 0o777 == 0o640
+
+
+def test_next_write_removes_stale_temp_files_only_of_its_own_name(tmp_path):
+    target = tmp_path / "set.json"
+    stale = tmp_path / ".set.json.0123456789abcdef.tmp"
+    stale.write_text("half a set")
+    other = tmp_path / ".other.json.0123456789abcdef.tmp"
+    other.write_text("someone else's")
+    unrelated = tmp_path / ".set.json.notes.tmp"
+    unrelated.write_text("not ours")
+    assert stale_temp_files(tmp_path, "set.json") == [stale]
+    write_set(target, shuttle_set())
+    assert not stale.exists()
+    assert other.exists()
+    assert unrelated.exists()
+
+
+# The writer loops over pre-encoded sets so that almost all of its time is spent inside
+# atomic_write (the part a kill can hurt); encoding is pure computation on private data.
+_WRITER = """
+import sys
+from pathlib import Path
+from paretochair.policies.setfile import atomic_write
+blobs = [Path(p).read_bytes() for p in sys.argv[2:]]
+print("ready", flush=True)
+i = 0
+while True:
+    atomic_write(sys.argv[1], blobs[i % len(blobs)])
+    i += 1
+"""
+
+
+def test_writer_killed_at_random_times_leaves_old_or_new_file(tmp_path):
+    work = tmp_path / "sets"
+    work.mkdir()
+    target = work / "set.json"
+    blobs = []
+    candidates = set()
+    for seed in range(3):
+        pset = shuttle_set(seed=seed, n=600)  # ~0.7 MB each
+        blob = tmp_path / f"cand{seed}.json"
+        blob.write_bytes(encode_set(pset))
+        blobs.append(str(blob))
+        candidates.add(digest(pset))
+    write_set(target, shuttle_set(seed=0, n=600))
+    rng = np.random.default_rng(7)
+    kills, seen_stale = 12, 0
+    for _ in range(kills):
+        child = subprocess.Popen(
+            [sys.executable, "-c", _WRITER, str(target), *blobs],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "ready"
+        time.sleep(float(rng.uniform(0.0, 0.08)))
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait()
+        child.stdout.close()
+        assert child.returncode == -signal.SIGKILL
+        assert load_set_file(target).sha256 in candidates
+        leftovers = stale_temp_files(work, "set.json")
+        seen_stale += bool(leftovers)
+        # nothing else may appear beside the target: only recognisable temp files
+        assert sorted(p.name for p in work.iterdir()) == sorted(
+            ["set.json", *(p.name for p in leftovers)]
+        )
+    write_set(target, shuttle_set(seed=1, n=600))
+    assert stale_temp_files(work, "set.json") == []
+    assert [p.name for p in work.iterdir()] == ["set.json"]
+    print(f"kills that left a temp file behind: {seen_stale} of {kills}")

@@ -365,8 +365,18 @@ class FSCEvaluator:
 
 
 def _softmax_backward(p: FloatArray, g: FloatArray) -> FloatArray:
-    """Chain rule through a softmax over the last axis: p * (g - <p, g>)."""
-    out: FloatArray = p * (g - np.sum(p * g, axis=-1, keepdims=True))
+    """Chain rule through a softmax over the last axis: x-gradient from p-gradient ``g``.
+
+    Computes ``p_i sum_j p_j (g_i - g_j)``, which equals the textbook ``p_i (g_i - <p, g>)``
+    but never subtracts two large numbers: ``g`` carries the value itself (up to
+    max|R| / (1 - gamma)) in every entry, and ``<p, g>`` rounds at that scale, so for a
+    nearly deterministic row the textbook form leaves row sums of ~1e-12 of the gradient.
+    Here the terms are exactly antisymmetric in (i, j), and rows sum to zero within a few
+    ulps of the gradient's own size.
+    """
+    spread = g[..., :, None] - g[..., None, :]
+    weight = p[..., :, None] * p[..., None, :]
+    out: FloatArray = np.sum(weight * spread, axis=-1)
     return out
 
 

@@ -42,7 +42,7 @@ def test_softmax_is_a_distribution_for_any_logits(x: np.ndarray):
     p = softmax(x)
     assert np.all(np.isfinite(p))
     assert np.all(p >= 0)
-    np.testing.assert_allclose(p.sum(axis=-1), 1.0, rtol=0, atol=4e-16)
+    np.testing.assert_allclose(p.sum(axis=-1), 1.0, rtol=0, atol=2e-15)  # (2K + 2) ulps
     np.testing.assert_allclose(softmax(x + 1234.5), p, rtol=1e-9, atol=1e-300)
 
 
@@ -295,19 +295,26 @@ def test_gradient_matches_central_differences(model: MRPOMDP, gamma: float, n_no
 
 
 @pytest.mark.parametrize("model", [TIGER, ANTHRAX], ids=["tiger", "anthrax"])
-def test_every_softmax_row_of_the_gradient_sums_to_zero(model: MRPOMDP):
-    spec = spec_for(model, 4)
-    evaluator = FSCEvaluator(model, spec)
+@pytest.mark.parametrize("n_nodes", [1, 4])
+def test_every_softmax_row_of_the_gradient_sums_to_zero(model: MRPOMDP, n_nodes: int):
+    # Scale 10 puts logits anywhere in the genome bounds: nearly deterministic rows, where
+    # a naive softmax backward pass loses the zero sum to rounding at the value's scale.
+    spec = spec_for(dataclasses.replace(model, discount=0.99), n_nodes)
+    evaluator = FSCEvaluator(dataclasses.replace(model, discount=0.99), spec)
     rng = np.random.default_rng(9)
     n, a, z = spec.n_nodes, spec.n_actions, spec.n_observations
-    for _ in range(5):
-        genome = _random_genome(spec, rng, 5.0)
-        _, grad = evaluator.value_and_gradient(genome, rng.normal(size=model.n_objectives))
-        sums = np.concatenate(
-            [grad[: n * a].reshape(n, a).sum(axis=1), grad[n * a :].reshape(n * z, n).sum(axis=1)]
-        )
-        assert sums.size == n + n * z  # one sum per softmax row
-        assert np.all(np.abs(sums) <= 1e-12 * np.linalg.norm(grad))
+    for scale in (1.0, 5.0, 10.0):
+        for _ in range(3):
+            genome = _random_genome(spec, rng, scale)
+            _, grad = evaluator.value_and_gradient(genome, rng.normal(size=model.n_objectives))
+            sums = np.concatenate(
+                [
+                    grad[: n * a].reshape(n, a).sum(axis=1),
+                    grad[n * a :].reshape(n * z, n).sum(axis=1),
+                ]
+            )
+            assert sums.size == n + n * z  # one sum per softmax row
+            assert np.all(np.abs(sums) <= 1e-12 * np.linalg.norm(grad))
 
 
 def test_gradient_checks_its_weights():

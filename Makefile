@@ -16,7 +16,7 @@ venv:
 	bash .ci/venv
 
 lock: ## re-pin constraints.txt from the current venv (run after changing dependencies)
-	$(VENV)/bin/pip freeze --exclude-editable | grep -v '^paretochair' > constraints.txt
+	$(VENV)/bin/pip freeze --all --exclude-editable | grep -v -E '^(paretochair|pip)==' > constraints.txt
 
 vcan: venv
 	bash .ci/vcan

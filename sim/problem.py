@@ -1,0 +1,219 @@
+"""The shuttle-run of paper §4.2 as a :class:`~paretochair.policies.evolve.problem.Problem`.
+
+One definition for every backend: the rules, rewards, objectives and constraints are
+those of :mod:`paretochair.sim.shuttle`; the simulator that runs the trials is passed in
+(an object implementing :class:`~paretochair.sim.shuttle.Backend`, or a name from
+:mod:`paretochair.sim.backends`). The genome is an RNN of :func:`shuttle.policy_spec`
+(44 weights for 4 hidden units and 5 laser segments), bounded by its weight bound.
+
+Choices the paper leaves open, and what we chose:
+
+- *Lap*: one leg, S->G or G->S (each goal reached earns R¹'s 1000), see
+  :mod:`paretochair.sim.shuttle`.
+- *Power*: ``alpha|v| + beta|ω|`` per step with the measured speeds; |ω| because turning
+  either way costs power.
+- *No lap*: the paper's "large penalty" is kept in the ``laps`` value (-1000 on R¹) and
+  the trial is also infeasible (constraint ``no-goal``): a chair that stays still is the
+  best possible on power and the penalty alone would keep it in the front.
+- *Contacts*: an objective (minimised) by default, as in the paper; optionally also a
+  constraint (``contacts_as_constraint``), so that the front holds only contact-free
+  policies.
+- *Evaluation*: one trial per genome and seed, 20,000 steps by default; the cost of a
+  batch is its number of trials.
+- *As deployed*: a final set can be re-evaluated with the daemon's safety envelope in
+  the loop, given as a ``command_filter``; only a backend that can call Python per step
+  (``pymunk``) supports it, others are refused at construction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from ..policies.evolve.problem import Evaluation, PolicyDescription
+from ..policies.objectives import Constraint, Objective
+from ..policies.paretoset import ChairLimits
+from ..policies.rnn import RNNSpec
+from .backends import load_backend
+from .errors import SimError
+from .shuttle import (
+    Backend,
+    CommandFilter,
+    ShuttleRules,
+    TrialBatch,
+    objective_values,
+    policy_spec,
+)
+from .world import World
+
+FloatArray = npt.NDArray[np.float64]
+SeedArray = npt.NDArray[np.uint64]
+
+PROBLEM_NAME = "shuttle-run"
+
+
+@runtime_checkable
+class FilteringBackend(Backend, Protocol):
+    """A backend that can pass every command through a Python :data:`CommandFilter`."""
+
+    def run_with_filter(
+        self,
+        world: World,
+        spec: RNNSpec,
+        genomes: FloatArray,
+        rules: ShuttleRules,
+        seeds: SeedArray,
+        command_filter: CommandFilter,
+    ) -> TrialBatch:
+        """:meth:`Backend.run` with the filter applied at rule 2 of every step."""
+        ...
+
+
+class ShuttleRunProblem:
+    """The shuttle-run: RNN genomes in, (laps, contacts, power) and violations out.
+
+    Args:
+        world: the course (a loaded world file).
+        backend: the simulator, or its registry name (``pymunk``, ``kernel``).
+        rules: trial length and reward constants (default: the paper's).
+        steps: overrides ``rules.steps`` when given.
+        contacts_as_constraint: overrides ``rules.contacts_as_constraint`` when given.
+        command_filter: the daemon's safety envelope, applied to every command (only for
+            backends that implement :class:`FilteringBackend`).
+        n_hidden: hidden units of the RNN.
+
+    Raises:
+        SimError: for an unknown backend, or a filter the backend cannot apply.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        backend: Backend | str = "pymunk",
+        *,
+        rules: ShuttleRules | None = None,
+        steps: int | None = None,
+        contacts_as_constraint: bool | None = None,
+        command_filter: CommandFilter | None = None,
+        n_hidden: int = 4,
+    ) -> None:
+        base = ShuttleRules() if rules is None else rules
+        changes: dict[str, Any] = {}
+        if steps is not None:
+            changes["steps"] = steps
+        if contacts_as_constraint is not None:
+            changes["contacts_as_constraint"] = contacts_as_constraint
+        self.rules = dataclasses.replace(base, **changes) if changes else base
+        """The rules every trial follows."""
+        self.world = world
+        """The course."""
+        self.backend_name = backend if isinstance(backend, str) else _name_of(backend)
+        """Registry name (or class name) of the backend, for the provenance."""
+        self.backend: Backend = load_backend(backend) if isinstance(backend, str) else backend
+        """The simulator."""
+        if command_filter is not None and not isinstance(self.backend, FilteringBackend):
+            raise SimError(
+                f"shuttle-run backend {self.backend_name!r} cannot apply a Python command "
+                "filter (the safety envelope); re-evaluate 'as deployed' with backend 'pymunk'"
+            )
+        self.command_filter = command_filter
+        """Applied to every command when set."""
+        self.spec = policy_spec(world, n_hidden)
+        """The RNN layout the genomes encode."""
+
+    @property
+    def name(self) -> str:
+        """Registry name of the problem."""
+        return PROBLEM_NAME
+
+    @property
+    def objectives(self) -> tuple[Objective, ...]:
+        """laps (max), contacts (min), power (min)."""
+        return self.rules.objectives
+
+    @property
+    def constraints(self) -> tuple[Constraint, ...]:
+        """``no-goal``, and ``contacts`` when declared a constraint."""
+        return self.rules.constraints
+
+    @property
+    def lower(self) -> FloatArray:
+        """Lower genome bounds."""
+        return self.spec.lower
+
+    @property
+    def upper(self) -> FloatArray:
+        """Upper genome bounds."""
+        return self.spec.upper
+
+    def evaluate(self, genomes: FloatArray, seeds: SeedArray) -> Evaluation:
+        """One trial per row; ``seeds[i]`` seeds row i's sensor noise.
+
+        Raises:
+            SimError: if genomes or seeds have the wrong shape.
+        """
+        g = np.asarray(genomes, dtype=np.float64)
+        if g.ndim != 2 or g.shape[1] != self.spec.n_params:
+            raise SimError(
+                f"shuttle-run genomes must be a (B, {self.spec.n_params}) array, "
+                f"got shape {g.shape}"
+            )
+        s = np.asarray(seeds, dtype=np.uint64)
+        if s.shape != (g.shape[0],):
+            raise SimError(
+                f"need one seed per genome: {g.shape[0]} genomes, seeds of shape {s.shape}"
+            )
+        if g.shape[0] == 0:
+            m, c = len(self.objectives), len(self.constraints)
+            return Evaluation(np.zeros((0, m)), np.zeros((0, c)), cost=0)
+        if self.command_filter is not None and isinstance(self.backend, FilteringBackend):
+            batch = self.backend.run_with_filter(
+                self.world, self.spec, g, self.rules, s, self.command_filter
+            )
+        else:
+            batch = self.backend.run(self.world, self.spec, g, self.rules, s)
+        values, violations = objective_values(batch, self.rules)
+        return Evaluation(values, violations, cost=int(g.shape[0]))
+
+    def describe(self) -> PolicyDescription:
+        """The RNN layout, control period, chair limits, world hash and settings."""
+        chair = self.world.chair
+        return PolicyDescription(
+            spec=self.spec,
+            control_period=self.world.control_period,
+            limits=ChairLimits(
+                v_max=chair.v_max,
+                omega_max=chair.omega_max,
+                accel_max=chair.accel_max,
+                alpha_max=chair.alpha_max,
+            ),
+            source_sha256=self.world.sha256,
+            details=self.details(),
+        )
+
+    def details(self) -> dict[str, Any]:
+        """Problem settings for the provenance (JSON-compatible)."""
+        w = self.world
+        return {
+            "world": w.name,
+            "world_source": w.source,
+            "backend": self.backend_name,
+            "rules": dataclasses.asdict(self.rules),
+            "command_filter": None
+            if self.command_filter is None
+            else _name_of(self.command_filter),
+            "chair": dataclasses.asdict(w.chair),
+            "laser": dataclasses.asdict(w.laser),
+            "noise": dataclasses.asdict(w.noise),
+            "goal_radius": w.goal_radius,
+        }
+
+
+def _name_of(obj: object) -> str:
+    name = getattr(obj, "name", None)
+    if isinstance(name, str):
+        return name
+    return getattr(obj, "__qualname__", type(obj).__qualname__)

@@ -431,6 +431,12 @@ def _obstacle(r: _Reader, item: Any, key: str) -> Obstacle:
         pts = tuple(r.point(p, f"{key}.polygon[{j}]") for j, p in enumerate(body))
         if _polygon_area(pts) < 1e-9:
             raise r.fail(f"{key}.polygon", "polygon has zero area")
+        crossing = _self_intersection(pts)
+        if crossing is not None:
+            raise r.fail(
+                f"{key}.polygon",
+                f"edges {crossing[0]} and {crossing[1]} cross: a polygon must be simple",
+            )
         return Polygon(pts)
     if not isinstance(body, list) or len(body) != 2:
         raise r.fail(f"{key}.segment", "expected [[x0, y0], [x1, y1]]")
@@ -446,6 +452,39 @@ def _polygon_area(pts: tuple[Point, ...]) -> float:
         for i in range(len(pts))
     )
     return abs(s) / 2
+
+
+def _self_intersection(pts: tuple[Point, ...]) -> tuple[int, int] | None:
+    """The first pair of non-adjacent edges that touch or cross, or None (edge i: i -> i+1)."""
+    n = len(pts)
+    edges = [(pts[i], pts[(i + 1) % n]) for i in range(n)]
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                continue
+            if _segments_touch(*edges[i], *edges[j]):
+                return i, j
+    return None
+
+
+def _segments_touch(p: Point, q: Point, a: Point, b: Point) -> bool:
+    def orient(u: Point, v: Point, w: Point) -> float:
+        return (v[0] - u[0]) * (w[1] - u[1]) - (v[1] - u[1]) * (w[0] - u[0])
+
+    def on(u: Point, v: Point, w: Point) -> bool:
+        return min(u[0], v[0]) <= w[0] <= max(u[0], v[0]) and min(u[1], v[1]) <= w[1] <= max(
+            u[1], v[1]
+        )
+
+    d1, d2, d3, d4 = orient(a, b, p), orient(a, b, q), orient(p, q, a), orient(p, q, b)
+    if ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0)) and 0 not in (d1, d2, d3, d4):
+        return True
+    return (
+        (d1 == 0 and on(a, b, p))
+        or (d2 == 0 and on(a, b, q))
+        or (d3 == 0 and on(p, q, a))
+        or (d4 == 0 and on(p, q, b))
+    )
 
 
 def _chair(r: _Reader, raw: Any) -> ChairModel:

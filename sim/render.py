@@ -155,10 +155,11 @@ def render_speed(
         dt = trajectory.control_period or float(t[1] - t[0])
         width = max(1, round(smooth_s / dt))
         if width > 1 and len(v) >= width:
-            kernel = np.ones(width) / width
+            smoothed = np.convolve(v, np.ones(width) / width, mode="valid")
+            first = (width - 1) // 2  # centred window: no lag behind the raw speed
             ax.plot(
-                t[width - 1 :],
-                np.convolve(v, kernel, mode="valid"),
+                t[first : first + len(smoothed)],
+                smoothed,
                 color="tab:blue",
                 lw=2,
                 label=f"{smooth_s:g} s moving average",

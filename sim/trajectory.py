@@ -16,8 +16,8 @@ Columns: ``t`` simulated time, s; ``x``, ``y`` position of the chair's centre, m
 ``theta`` heading, rad (counter-clockwise from +x, not wrapped); ``v`` applied forward
 speed, m/s; ``omega`` applied turn rate, rad/s; ``contact`` 1 if that step was a contact
 step, else 0; ``lap`` goals reached so far. Row 0 is the start (t = 0, at rest); row k
-is the state after control step k. Floats are written with 17 significant digits, so a
-file read back gives the same numbers bit for bit.
+is the state after control step k. Floats are written as Python's shortest repr that
+reads back to the same double, so a file read back gives the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -114,7 +114,7 @@ class Trajectory:
         for row, c, lap in zip(
             floats.tolist(), self.contact.tolist(), self.lap.tolist(), strict=True
         ):
-            buf.write(",".join(f"{value:.17g}" for value in row))
+            buf.write(",".join(repr(value) for value in row))
             buf.write(f",{int(c)},{int(lap)}\n")
         try:
             target.parent.mkdir(parents=True, exist_ok=True)

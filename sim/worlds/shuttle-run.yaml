@@ -3,10 +3,13 @@
 #
 # The paper publishes no dimensions; these are our assumption. A 12 m x 3 m corridor with
 # two wall-mounted blocks on alternate sides and a free-standing pillar between them, so a
-# leg S -> G needs two swerves. One leg (one goal reached) is about 10.5 m of path; at
-# the 0.6 m/s cap it takes about 18 s plus about 4 s for the turn on the spot at
-# 45 deg/s, about 22 s per leg: a 20,000-step trial (1000 s at 20 Hz) leaves room for
-# about 45 legs, so the paper's simulated best of 13 laps is comfortably possible.
+# leg S -> G needs two swerves. A lap is one leg (S -> G or G -> S, see sim/shuttle.py).
+# Measured on the pymunk backend with the scripted drive-to-goal user at full deflection
+# (`paretochair sim drive --world shuttle-run --joystick drive-to-goal --steps 20000`): a
+# leg is about 10.7 m of path and takes about 21.3 s (426 steps at 20 Hz: 17.8 s at the
+# 0.6 m/s cap, the rest in the swerves and the turn on the spot at each end), so a
+# 20,000-step trial (1000 s) holds 47 legs without a contact. The paper's best of 13
+# laps is comfortably possible (so would be 13 round trips, 26 legs).
 version: 1
 name: shuttle-run
 description: Corridor 12 m x 3 m, blocks on alternate walls and a pillar; S at the west end, G at the east end.

@@ -105,6 +105,9 @@ class Trajectory:
             TrajectoryError: if the file cannot be written.
         """
         target = Path(path)
+        for label, text in (("world", self.world), ("world_sha256", self.world_sha256)):
+            if "\n" in text or "\r" in text:
+                raise TrajectoryError(f"{target}: {label} must be one line, got {text!r}")
         buf = io.StringIO()
         buf.write(
             f"{FORMAT_LINE}\n# world: {self.world}\n# world_sha256: {self.world_sha256}\n"

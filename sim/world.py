@@ -429,14 +429,14 @@ def _obstacle(r: _Reader, item: Any, key: str) -> Obstacle:
         if not isinstance(body, list) or len(body) < 3:
             raise r.fail(f"{key}.polygon", "expected a list of at least 3 [x, y] vertices")
         pts = tuple(r.point(p, f"{key}.polygon[{j}]") for j, p in enumerate(body))
-        if _polygon_area(pts) < 1e-9:
-            raise r.fail(f"{key}.polygon", "polygon has zero area")
         crossing = _self_intersection(pts)
         if crossing is not None:
             raise r.fail(
                 f"{key}.polygon",
                 f"edges {crossing[0]} and {crossing[1]} cross: a polygon must be simple",
             )
+        if _polygon_area(pts) < 1e-9:
+            raise r.fail(f"{key}.polygon", "polygon has zero area")
         return Polygon(pts)
     if not isinstance(body, list) or len(body) != 2:
         raise r.fail(f"{key}.segment", "expected [[x0, y0], [x1, y1]]")

@@ -1,0 +1,224 @@
+"""World files: a conformance checker over every shipped world, and the loader's errors."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from paretochair.sim.drive import JoystickDriver, drive
+from paretochair.sim.errors import WorldError
+from paretochair.sim.joystick import DriveToGoalUser
+from paretochair.sim.navigation import ClearanceGrid, NavigationField
+from paretochair.sim.pymunk_backend import PymunkChair
+from paretochair.sim.world import Pose, builtin_worlds, load_world, resolve_world
+
+WORLDS = builtin_worlds()
+
+
+def test_at_least_three_other_worlds_ship_besides_the_shuttle_run():
+    assert "shuttle-run" in WORLDS
+    assert len(WORLDS) >= 3
+
+
+# --------------------------------------------------------------------------- the checker
+
+
+@pytest.mark.parametrize("name", WORLDS)
+def test_world_loads_with_its_hash_and_consistent_geometry(name):
+    world = load_world(name)
+    path = resolve_world(name)
+    assert world.name == name
+    assert world.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert world.edges().shape[1] == 4
+    assert len(world.laser.ray_angles()) == world.laser.n_rays
+    assert 0 < world.control_period <= 1
+
+
+@pytest.mark.parametrize("name", WORLDS)
+def test_start_and_goal_are_clear_in_pymunk(name):
+    world = load_world(name)
+    chair = PymunkChair(world)
+    assert not chair.step(0.0, 0.0).contact
+    chair.reset(Pose(*world.goal, world.start.theta))
+    assert not chair.step(0.0, 0.0).contact
+    # at the start every ray sees something finite and nothing reads below the footprint
+    scan = chair.scan()
+    assert scan.rays.min() > 0
+
+
+@pytest.mark.parametrize("name", WORLDS)
+def test_goal_is_connected_to_start_through_space_the_chair_fits(name):
+    world = load_world(name)
+    fp = world.chair.footprint
+    half_width = fp.radius if fp.kind == "circle" else fp.width / 2
+    field = NavigationField(ClearanceGrid.of(world), world.goal, half_width)
+    assert field.reachable((world.start.x, world.start.y))
+
+
+@pytest.mark.parametrize("name", WORLDS)
+def test_scripted_driver_reaches_the_goal_and_comes_back_without_contact(name):
+    world = load_world(name)
+    result = drive(world, JoystickDriver(DriveToGoalUser(world), world.chair), 2000, until_laps=2)
+    assert result.laps == 2
+    assert result.contact_steps == 0
+
+
+def test_thirteen_laps_fit_in_one_paper_trial_on_the_shuttle_run():
+    world = load_world("shuttle-run")
+    budget = 20_000 // 13
+    result = drive(
+        world, JoystickDriver(DriveToGoalUser(world), world.chair), 2 * budget, until_laps=2
+    )
+    assert result.laps == 2
+    assert result.steps <= 2 * budget  # each leg well inside 1/13 of a trial
+
+
+# --------------------------------------------------------------------------- errors
+
+BASE: dict[str, Any] = {
+    "version": 1,
+    "name": "test",
+    "control_period": 0.05,
+    "obstacles": [
+        {"box": {"center": [5.0, -0.1], "size": [10.0, 0.2]}},
+        {"box": {"center": [5.0, 2.1], "size": [10.0, 0.2]}},
+        {"polygon": [[4.0, 0.0], [5.0, 0.0], [4.5, 0.5]]},
+        {"segment": [[0.0, 0.0], [0.0, 2.0]]},
+    ],
+    "start": {"pose": [1.0, 1.0, 0.0]},
+    "goal": {"position": [8.0, 1.0], "radius": 0.5},
+}
+
+
+def write(tmp_path: Path, doc: Any, name: str = "w.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def edited(**changes: Any) -> dict[str, Any]:
+    doc = copy.deepcopy(BASE)
+    doc.update(changes)
+    return doc
+
+
+def test_base_document_is_valid(tmp_path):
+    world = load_world(write(tmp_path, BASE))
+    assert len(world.obstacles) == 4
+
+
+def with_obstacle(obstacle: Any) -> dict[str, Any]:
+    doc = copy.deepcopy(BASE)
+    doc["obstacles"].append(obstacle)
+    return doc
+
+
+CASES = [
+    ("unknown top-level key", edited(colour="red"), "(top level)", "unknown key"),
+    ("missing key", {k: v for k, v in BASE.items() if k != "goal"}, "(top level)", "goal"),
+    ("bad version", edited(version=2), "version", "unsupported"),
+    ("bad number", edited(control_period="fast"), "control_period", "expected a number"),
+    ("negative period", edited(control_period=-0.1), "control_period", "> 0"),
+    ("nan", edited(control_period=float("nan")), "control_period", "finite"),
+    ("bool is no number", edited(control_period=True), "control_period", "number"),
+    (
+        "start inside an obstacle",
+        edited(start={"pose": [4.5, 0.2, 0.0]}),
+        "start.pose",
+        "overlaps an obstacle",
+    ),
+    (
+        "start too close to a wall",
+        edited(start={"pose": [1.0, 0.2, 0.0]}),
+        "start.pose",
+        "overlaps",
+    ),
+    ("goal in a wall", edited(goal={"position": [5.0, 2.0]}), "goal.position", "cannot stand"),
+    ("pose of two numbers", edited(start={"pose": [1.0, 1.0]}), "start.pose", "theta_deg"),
+    (
+        "unknown obstacle key",
+        with_obstacle({"box": {"center": [7, 1], "size": [1, 1], "angel_deg": 3}}),
+        "obstacles[4].box",
+        "unknown key",
+    ),
+    (
+        "two shapes in one obstacle",
+        with_obstacle({"box": {"center": [7, 1], "size": [1, 1]}, "segment": [[0, 0], [1, 1]]}),
+        "obstacles[4]",
+        "exactly one",
+    ),
+    (
+        "box of zero width",
+        with_obstacle({"box": {"center": [7, 1], "size": [0, 1]}}),
+        "obstacles[4].box.size",
+        "> 0",
+    ),
+    (
+        "self-intersecting polygon",
+        with_obstacle({"polygon": [[6, 0.2], [7, 1.2], [7, 0.2], [6, 1.2]]}),
+        "obstacles[4].polygon",
+        "cross",
+    ),
+    (
+        "zero-length segment",
+        with_obstacle({"segment": [[6, 1], [6, 1]]}),
+        "obstacles[4].segment",
+        "zero length",
+    ),
+    (
+        "bad point",
+        with_obstacle({"segment": [[6, 1], [6, "x"]]}),
+        "obstacles[4].segment[1][1]",
+        "expected a number",
+    ),
+    ("unknown chair key", edited(chair={"speed": 1}), "chair", "unknown key"),
+    (
+        "two footprints",
+        edited(chair={"footprint": {"circle": {"radius": 0.3}, "rectangle": {}}}),
+        "chair.footprint",
+        "exactly one",
+    ),
+    ("laser segments", edited(laser={"segments": 0}), "laser.segments", ">= 1"),
+    ("laser fov", edited(laser={"fov_deg": 400}), "laser.fov_deg", "360"),
+    ("noise", edited(noise={"range_std": -1}), "noise.range_std", ">= 0"),
+    ("empty obstacles", edited(obstacles=[]), "obstacles", "non-empty"),
+]
+
+
+@pytest.mark.parametrize(("label", "doc", "key", "reason"), CASES, ids=[c[0] for c in CASES])
+def test_every_error_names_the_file_and_the_key(tmp_path, label, doc, key, reason):
+    path = write(tmp_path, doc, "bad-world.yaml")
+    with pytest.raises(WorldError) as info:
+        load_world(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: {key}:"), message
+    assert reason in message, message
+
+
+def test_not_yaml_names_the_file(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text("version: [1\n")
+    with pytest.raises(WorldError, match=r"broken\.yaml: not valid YAML"):
+        load_world(path)
+
+
+def test_unknown_world_lists_the_shipped_ones():
+    with pytest.raises(WorldError) as info:
+        load_world("no-such-world")
+    assert all(name in str(info.value) for name in WORLDS)
+
+
+def test_world_error_is_a_value_error():
+    assert issubclass(WorldError, ValueError)
+
+
+def test_angles_are_degrees_in_the_file_and_radians_in_memory(tmp_path):
+    doc = edited(start={"pose": [1.0, 1.0, 90.0]})
+    world = load_world(write(tmp_path, doc))
+    assert world.start.theta == pytest.approx(math.pi / 2)

@@ -106,8 +106,10 @@ class Trajectory:
         """
         target = Path(path)
         for label, text in (("world", self.world), ("world_sha256", self.world_sha256)):
-            if "\n" in text or "\r" in text:
-                raise TrajectoryError(f"{target}: {label} must be one line, got {text!r}")
+            if len(text.splitlines()) > 1 or text != text.strip():
+                raise TrajectoryError(
+                    f"{target}: {label} must be one line without outer spaces, got {text!r}"
+                )
         buf = io.StringIO()
         buf.write(
             f"{FORMAT_LINE}\n# world: {self.world}\n# world_sha256: {self.world_sha256}\n"
@@ -131,7 +133,7 @@ class Trajectory:
             except BaseException:
                 Path(tmp).unlink(missing_ok=True)
                 raise
-        except OSError as err:
+        except (OSError, UnicodeEncodeError) as err:
             raise TrajectoryError(f"{target}: cannot write trajectory: {err}") from err
         return target
 

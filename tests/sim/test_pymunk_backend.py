@@ -328,7 +328,13 @@ def test_bad_inputs_are_refused(tmp_path):
     spec = policy_spec(world)
     backend = PymunkBackend()
     with pytest.raises(SimError, match="one seed per genome"):
-        backend.run(world, spec, np.zeros((2, spec.n_params)), ShuttleRules(steps=1), np.zeros(3))
+        backend.run(
+            world,
+            spec,
+            np.zeros((2, spec.n_params)),
+            ShuttleRules(steps=1),
+            np.zeros(3, dtype=np.uint64),
+        )
     three_inputs = RNNSpec(n_hidden=2, inputs=default_inputs(3))
     with pytest.raises(SimError, match="laser segments"):
         backend.run(

@@ -1,0 +1,75 @@
+"""``paretochair sim drive`` and ``paretochair sim render``, end to end."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from paretochair.daemon.cli import build_parser, main
+from paretochair.sim.trajectory import load_trajectory
+
+
+def test_drive_then_render_writes_a_trajectory_and_a_png(tmp_path, capsys):
+    traj = tmp_path / "run.csv"
+    code = main(
+        [
+            "sim",
+            "drive",
+            "--world",
+            "pillar-room",
+            "--joystick",
+            "drive-to-goal",
+            "--steps",
+            "600",
+            "--until-laps",
+            "1",
+            "--trajectory",
+            str(traj),
+        ]
+    )
+    assert code == 0
+    assert "1 laps, 0 contact steps" in capsys.readouterr().out
+    loaded = load_trajectory(traj)
+    assert loaded.laps == 1
+    assert loaded.world == "pillar-room"
+    png, speed = tmp_path / "course.png", tmp_path / "speed.png"
+    code = main(
+        [
+            "sim",
+            "render",
+            "--world",
+            "pillar-room",
+            "--trajectory",
+            str(traj),
+            "-o",
+            str(png),
+            "--speed",
+            str(speed),
+        ]
+    )
+    assert code == 0
+    import matplotlib.image  # noqa: PLC0415
+
+    for path in (png, speed):
+        image = matplotlib.image.imread(path)
+        assert image.shape[0] > 100
+        assert np.mean(np.any(image[..., :3] < 0.95, axis=-1)) > 0.02
+
+
+def test_errors_are_one_line_and_exit_1(tmp_path, capsys):
+    assert main(["sim", "render", "--world", "atlantis", "-o", str(tmp_path / "x.png")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("paretochair sim: error: no world file 'atlantis'")
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_speed_plot_without_trajectory_is_an_argument_error(tmp_path):
+    out = tmp_path / "x.png"
+    assert main(["sim", "render", "--world", "shuttle-run", "-o", str(out), "--speed", "s"]) == 2
+    assert not out.exists()
+
+
+def test_sim_is_a_command_group():
+    parser = build_parser()
+    args = parser.parse_args(["sim", "drive", "--world", "shuttle-run", "--joystick", "random"])
+    assert args.sim_command == "drive"
+    assert args.joystick == "random"

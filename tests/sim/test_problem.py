@@ -1,0 +1,197 @@
+"""The shuttle-run Problem: one definition over a backend, its registry and its description."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from paretochair.policies.evolve.problem import Problem
+from paretochair.policies.paretoset import ChairLimits
+from paretochair.sim.backends import BACKENDS, BackendError, backend_names, load_backend
+from paretochair.sim.errors import SimError
+from paretochair.sim.problem import ShuttleRunProblem
+from paretochair.sim.pymunk_backend import PymunkBackend
+from paretochair.sim.shuttle import ShuttleRules, TrialBatch, objective_values
+from paretochair.sim.world import World, load_world
+
+
+def empty_corridor(tmp_path: Path) -> World:
+    """30 m x 3 m, nothing inside; S at x = 1, G at x = 6."""
+    doc = {
+        "version": 1,
+        "name": "empty-corridor",
+        "control_period": 0.05,
+        "obstacles": [
+            {"box": {"center": [15.0, -0.1], "size": [30.4, 0.2]}},
+            {"box": {"center": [15.0, 3.1], "size": [30.4, 0.2]}},
+            {"box": {"center": [-0.1, 1.5], "size": [0.2, 3.0]}},
+            {"box": {"center": [30.1, 1.5], "size": [0.2, 3.0]}},
+        ],
+        "start": {"pose": [1.0, 1.5, 0.0]},
+        "goal": {"position": [6.0, 1.5], "radius": 0.5},
+    }
+    path = tmp_path / "empty-corridor.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return load_world(path)
+
+
+def straight_genome(problem: ShuttleRunProblem) -> np.ndarray:
+    """Hidden units at sigmoid(0) = 0.5; speed output saturated high, turn output at 0."""
+    spec = problem.spec
+    h, z, a = spec.n_hidden, spec.n_inputs, spec.n_outputs
+    w_hh, w_hz, w_ah = np.zeros((h, h)), np.zeros((h, z)), np.zeros((a, h))
+    w_ah[0, :] = 10.0  # v: sigmoid(20) ~ 1 -> v_max
+    return np.concatenate([w_hh.ravel(), w_hz.ravel(), w_ah.ravel()])
+
+
+def test_the_problem_satisfies_the_engine_protocol():
+    problem = ShuttleRunProblem(load_world("shuttle-run"), steps=10)
+    assert isinstance(problem, Problem)
+    assert problem.name == "shuttle-run"
+    assert [o.name for o in problem.objectives] == ["laps", "contacts", "power"]
+    assert [c.name for c in problem.constraints] == ["no-goal"]
+    assert problem.lower.shape == problem.upper.shape == (44,)
+    assert np.all(problem.lower < problem.upper)
+
+
+def test_evaluate_agrees_with_a_direct_backend_run():
+    world = load_world("shuttle-run")
+    rules = ShuttleRules(steps=200)
+    problem = ShuttleRunProblem(world, "pymunk", rules=rules)
+    genomes = np.random.default_rng(42).uniform(problem.lower, problem.upper, (4, 44))
+    seeds = np.arange(4, dtype=np.uint64)
+    evaluation = problem.evaluate(genomes, seeds)
+    batch = PymunkBackend().run(world, problem.spec, genomes, rules, seeds)
+    values, violations = objective_values(batch, rules)
+    np.testing.assert_array_equal(evaluation.values, values)
+    np.testing.assert_array_equal(evaluation.violations, violations)
+    assert evaluation.cost == 4
+    # 200 steps are too few for a lap: every random genome is infeasible here
+    assert np.all(evaluation.violations[:, 0] == 1)
+    assert np.all(evaluation.values[:, 0] < 0)
+
+
+def test_a_hand_written_straight_driver_reaches_the_goal_and_is_feasible(tmp_path):
+    world = empty_corridor(tmp_path)
+    problem = ShuttleRunProblem(world, steps=400, contacts_as_constraint=True)
+    evaluation = problem.evaluate(straight_genome(problem)[None, :], np.zeros(1, np.uint64))
+    laps, contacts, power = evaluation.values[0]
+    assert 1 < laps < 2  # one goal, plus the end-of-trial shaping term
+    assert contacts == 0
+    assert np.all(evaluation.violations == 0)  # feasible under both constraints
+    # power: alpha * v per step, v ramping by 0.025 m/s per step up to ~0.6
+    v = np.minimum(0.025 * np.arange(1, 401), 0.6)
+    assert power == pytest.approx(5.0 * v.sum(), rel=1e-3)
+
+
+def test_contacts_as_constraint_and_steps_options():
+    world = load_world("shuttle-run")
+    problem = ShuttleRunProblem(
+        world, rules=ShuttleRules(alpha=2.0), steps=30, contacts_as_constraint=True
+    )
+    assert problem.rules.steps == 30
+    assert problem.rules.alpha == 2.0
+    assert [c.name for c in problem.constraints] == ["no-goal", "contacts"]
+    evaluation = problem.evaluate(np.zeros((2, 44)), np.zeros(2, np.uint64))
+    assert evaluation.violations.shape == (2, 2)
+
+
+def test_empty_batch_costs_nothing():
+    problem = ShuttleRunProblem(load_world("shuttle-run"), steps=10)
+    evaluation = problem.evaluate(np.zeros((0, 44)), np.zeros(0, np.uint64))
+    assert evaluation.values.shape == (0, 3)
+    assert evaluation.cost == 0
+
+
+def test_bad_shapes_are_refused():
+    problem = ShuttleRunProblem(load_world("shuttle-run"), steps=10)
+    with pytest.raises(SimError, match=r"\(B, 44\)"):
+        problem.evaluate(np.zeros((2, 43)), np.zeros(2, np.uint64))
+    with pytest.raises(SimError, match="one seed per genome"):
+        problem.evaluate(np.zeros((2, 44)), np.zeros(3, np.uint64))
+
+
+def test_describe_records_spec_period_limits_and_the_world_hash():
+    world = load_world("shuttle-run")
+    problem = ShuttleRunProblem(world, steps=10)
+    description = problem.describe()
+    assert description.spec == problem.spec
+    assert description.spec.n_params == 44
+    assert description.control_period == world.control_period
+    assert description.limits == ChairLimits(
+        v_max=world.chair.v_max,
+        omega_max=world.chair.omega_max,
+        accel_max=world.chair.accel_max,
+        alpha_max=world.chair.alpha_max,
+    )
+    assert description.source_sha256 == hashlib.sha256(Path(world.source).read_bytes()).hexdigest()
+    details = json.loads(json.dumps(description.details))
+    assert details["world"] == "shuttle-run"
+    assert details["backend"] == "pymunk"
+    assert details["rules"]["steps"] == 10
+    assert details["command_filter"] is None
+
+
+def test_a_command_filter_is_applied_as_deployed(tmp_path):
+    world = empty_corridor(tmp_path)
+
+    def slow(v, w, obs, v_now, w_now):
+        return min(v, 0.2), w
+
+    free = ShuttleRunProblem(world, steps=200)
+    capped = ShuttleRunProblem(world, steps=200, command_filter=slow)
+    genome = straight_genome(free)[None, :]
+    seeds = np.zeros(1, np.uint64)
+    assert capped.evaluate(genome, seeds).values[0, 2] < free.evaluate(genome, seeds).values[0, 2]
+    assert capped.describe().details["command_filter"].endswith("slow")
+
+
+class RunOnlyBackend:
+    """A backend without ``run_with_filter`` (like the numba kernel): a real, tiny one."""
+
+    name = "run-only"
+
+    def run(self, world, spec, genomes, rules, seeds):
+        n = len(genomes)
+        return TrialBatch(
+            laps=np.ones(n, np.int64),
+            final_distance=np.zeros(n),
+            contact_steps=np.zeros(n, np.int64),
+            power=np.zeros(n),
+        )
+
+
+def test_a_backend_that_cannot_call_python_refuses_the_filter():
+    world = load_world("shuttle-run")
+    ShuttleRunProblem(world, RunOnlyBackend())  # fine without a filter
+    with pytest.raises(SimError, match="cannot apply a Python command filter"):
+        ShuttleRunProblem(world, RunOnlyBackend(), command_filter=lambda v, w, o, a, b: (v, w))
+
+
+def test_an_injected_backend_is_used_and_named():
+    problem = ShuttleRunProblem(load_world("shuttle-run"), RunOnlyBackend(), steps=5)
+    evaluation = problem.evaluate(np.zeros((3, 44)), np.zeros(3, np.uint64))
+    assert np.all(evaluation.values[:, 0] == 1.001)  # (1000 * 1 lap + 1/(1 + 0)) / 1000
+    assert problem.describe().details["backend"] == "run-only"
+
+
+def test_registry_knows_pymunk_and_kernel_and_lists_them_for_unknown_names():
+    assert {"pymunk", "kernel"} <= set(backend_names())
+    assert BACKENDS["kernel"] == ("paretochair.sim.kernel", "KernelBackend")
+    assert isinstance(load_backend("pymunk"), PymunkBackend)
+    with pytest.raises(BackendError) as info:
+        load_backend("box2d")
+    assert "box2d" in str(info.value)
+    assert all(name in str(info.value) for name in backend_names())
+    with pytest.raises(SimError, match="valid backends"):
+        ShuttleRunProblem(load_world("shuttle-run"), "box2d")
+
+
+def test_registry_refuses_options_a_backend_does_not_take():
+    with pytest.raises(BackendError, match="bad options"):
+        load_backend("pymunk", threads=4)

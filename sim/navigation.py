@@ -104,6 +104,22 @@ def _inside(px: FloatArray, py: FloatArray, vertices: list[Point]) -> npt.NDArra
     return inside
 
 
+def _nearest_true(
+    mask: npt.NDArray[np.bool_], idx: tuple[int, int] | None, k: int
+) -> tuple[int, int] | None:
+    """``idx`` if ``mask`` holds there, else the nearest such cell within ``k`` cells."""
+    if idx is None:
+        return None
+    if mask[idx]:
+        return idx
+    r0, c0 = max(0, idx[0] - k), max(0, idx[1] - k)
+    rows, cols = np.nonzero(mask[r0 : idx[0] + k + 1, c0 : idx[1] + k + 1])
+    if rows.size == 0:
+        return None
+    best = int(np.argmin((rows + r0 - idx[0]) ** 2 + (cols + c0 - idx[1]) ** 2))
+    return int(rows[best]) + r0, int(cols[best]) + c0
+
+
 class NavigationField:
     """Cost-to-go to a target over the cells a chair can pass, and its downhill route.
 
@@ -118,7 +134,9 @@ class NavigationField:
         detour_weight: how much longer a route may be to keep its preferred clearance.
 
     Raises:
-        SimError: if the target is not in a passable cell.
+        SimError: if no passable cell lies within 0.5 m of the target (a target the chair
+            can only just reach, e.g. close to a wall, is routed to its nearest passable
+            cell).
     """
 
     def __init__(
@@ -135,10 +153,11 @@ class NavigationField:
         self.target = target
         clear = grid.clearance
         passable = clear >= half_width + margin
-        start = grid.index(*target)
-        if start is None or not passable[start]:
+        start = _nearest_true(passable, grid.index(*target), round(0.5 / grid.cell))
+        if start is None:
             raise SimError(
-                f"navigation target ({target[0]:.3f}, {target[1]:.3f}) is not in passable space"
+                f"navigation target ({target[0]:.3f}, {target[1]:.3f}) is not within 0.5 m "
+                "of space the chair can pass"
             )
         rows, cols = grid.shape
         ids = np.arange(rows * cols).reshape(rows, cols)

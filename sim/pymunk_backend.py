@@ -303,14 +303,16 @@ class PymunkChair:
             dirs = theta + self._ray_angles
             ex = (ox + rng_max * np.cos(dirs)).tolist()
             ey = (oy + rng_max * np.sin(dirs)).tolist()
-            query = self.space.segment_query_first
-            flt = self._ray_filter
-            out = [rng_max] * n
-            for i in range(n):
-                hit = query((ox, oy), (ex[i], ey[i]), 0.0, flt)
-                if hit is not None:
-                    out[i] = hit.alpha * rng_max
-            rays = np.array(out, dtype=np.float64)
+            query, flt, origin = self.space.segment_query_first, self._ray_filter, (ox, oy)
+            rays = np.array(
+                [
+                    rng_max
+                    if (hit := query(origin, end, 0.0, flt)) is None
+                    else hit.alpha * rng_max
+                    for end in zip(ex, ey, strict=True)
+                ],
+                dtype=np.float64,
+            )
         if self._range_std > 0:
             rays = np.clip(rays + self._noise().normal(0.0, self._range_std, n), 0.0, rng_max)
         segments = rays.reshape(self._n_seg, self._per_seg).min(axis=1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -195,3 +196,13 @@ def test_registry_knows_pymunk_and_kernel_and_lists_them_for_unknown_names():
 def test_registry_refuses_options_a_backend_does_not_take():
     with pytest.raises(BackendError, match="bad options"):
         load_backend("pymunk", threads=4)
+
+
+def test_the_problem_pickles_for_process_pools():
+    problem = ShuttleRunProblem(load_world("shuttle-run"), steps=40)
+    copy = pickle.loads(pickle.dumps(problem))
+    genomes = np.random.default_rng(1).uniform(-5, 5, (2, 44))
+    seeds = np.array([3, 4], np.uint64)
+    np.testing.assert_array_equal(
+        copy.evaluate(genomes, seeds).values, problem.evaluate(genomes, seeds).values
+    )

@@ -210,6 +210,10 @@ class PymunkChair:
         self._shape: pymunk.Shape | None = None
         self._depth = 0.0
         self._touching = False
+        self._v = self._omega = 0.0
+        self._odo = world.start
+        self.steps = 0
+        """Control steps taken since the last reset."""
         self.reset(pose)
 
     # ------------------------------------------------------------------ state
@@ -232,7 +236,6 @@ class PymunkChair:
         self._omega = 0.0
         self._odo = Pose(p.x, p.y, p.theta)
         self.steps = 0
-        """Control steps taken since the last reset."""
 
     def _make_body(self) -> tuple[pymunk.Body, pymunk.Shape]:
         fp = self.world.chair.footprint

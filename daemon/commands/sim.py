@@ -58,13 +58,14 @@ def register_drive(group: SubParsers) -> None:
 def run_drive(args: argparse.Namespace) -> int:
     """Drive, print a one-line summary, write the trajectory if asked."""
     world = load_world(args.world)
-    rng = np.random.default_rng(args.seed)
-    driver = JoystickDriver(make_user(args.joystick, world, rng), world.chair)
+    # independent streams, so that the user's choices do not shift the sensor noise
+    user_rng, noise_rng = np.random.default_rng(args.seed).spawn(2)
+    driver = JoystickDriver(make_user(args.joystick, world, user_rng), world.chair)
     result = drive(
         world,
         driver,
         args.steps,
-        rng=rng,
+        rng=noise_rng,
         until_laps=args.until_laps,
         trajectory=args.trajectory,
     )

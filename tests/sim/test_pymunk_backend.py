@@ -84,11 +84,13 @@ def test_turning_run_follows_the_semi_implicit_euler_rule(tmp_path):
         info = chair.step(v_cmd, w_cmd)
         assert not info.contact
         assert (info.v, info.omega) == pytest.approx((v, w), abs=1e-15)
+    # pymunk integrates p += v dt, angle += w dt with the velocity set from the rule:
+    # in free space the pose is the rule's, bit for bit
     pose = chair.pose
-    assert (pose.x, pose.y, pose.theta) == pytest.approx((x, y, th), abs=1e-9)
+    assert (pose.x, pose.y, pose.theta) == (x, y, th)
     # noise-free odometry dead-reckons exactly the same pose in free space
     odo = chair.odometry
-    assert (odo.x, odo.y, odo.theta) == pytest.approx((x, y, th), abs=1e-9)
+    assert (odo.x, odo.y, odo.theta) == (x, y, th)
 
 
 @pytest.mark.parametrize("theta_deg", [0.0, 17.0, -30.0])

@@ -51,7 +51,7 @@ class InputSpec:
     """One network input: what it measures and how it is scaled to [0, 1]."""
 
     name: str
-    """Name in the observation layout, e.g. ``range_0`` (leftmost laser segment)."""
+    """Name in the observation layout, e.g. ``range_0`` (the rightmost laser segment)."""
     full_scale: float
     """The raw value that maps to 1.0; raw values are clipped to [0, full_scale]."""
     unit: str = "m"
@@ -75,7 +75,7 @@ class OutputSpec:
 def default_inputs(
     n_segments: int = 5, laser_range: float = LASER_RANGE_M
 ) -> tuple[InputSpec, ...]:
-    """The paper's observation: the minimum range of each laser segment, left to right."""
+    """The paper's observation: the minimum range of each laser segment, right to left."""
     return tuple(InputSpec(f"range_{i}", laser_range, "m") for i in range(n_segments))
 
 

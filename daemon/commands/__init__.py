@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from . import policies, version
+from . import policies, sim, version
 
 Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
 #: Registration functions, in the order ``paretochair --help`` lists them.
-COMMANDS: tuple[Register, ...] = (version.register, policies.register)
+COMMANDS: tuple[Register, ...] = (
+    version.register,
+    policies.register,
+    sim.register,
+)

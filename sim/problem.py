@@ -35,7 +35,6 @@ import numpy.typing as npt
 
 from ..policies.evolve.problem import Evaluation, PolicyDescription
 from ..policies.objectives import Constraint, Objective
-from ..policies.paretoset import ChairLimits
 from ..policies.rnn import RNNSpec
 from .backends import load_backend
 from .errors import SimError
@@ -44,6 +43,7 @@ from .shuttle import (
     CommandFilter,
     ShuttleRules,
     TrialBatch,
+    chair_limits,
     objective_values,
     policy_spec,
 )
@@ -180,16 +180,10 @@ class ShuttleRunProblem:
 
     def describe(self) -> PolicyDescription:
         """The RNN layout, control period, chair limits, world hash and settings."""
-        chair = self.world.chair
         return PolicyDescription(
             spec=self.spec,
             control_period=self.world.control_period,
-            limits=ChairLimits(
-                v_max=chair.v_max,
-                omega_max=chair.omega_max,
-                accel_max=chair.accel_max,
-                alpha_max=chair.alpha_max,
-            ),
+            limits=chair_limits(self.world),
             source_sha256=self.world.sha256,
             details=self.details(),
         )

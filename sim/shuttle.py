@@ -58,6 +58,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..policies.objectives import Constraint, Objective
+from ..policies.paretoset import ChairLimits
 from ..policies.rnn import RNNSpec, default_inputs, default_outputs
 from .errors import SimError
 from .world import World
@@ -157,6 +158,17 @@ def policy_spec(world: World, n_hidden: int = 4) -> RNNSpec:
         n_hidden=n_hidden,
         inputs=default_inputs(world.laser.segments, world.laser.range),
         outputs=default_outputs(world.chair.v_max, world.chair.omega_max),
+    )
+
+
+def chair_limits(world: World) -> ChairLimits:
+    """The world's chair limits in the form a Pareto set records them."""
+    chair = world.chair
+    return ChairLimits(
+        v_max=chair.v_max,
+        omega_max=chair.omega_max,
+        accel_max=chair.accel_max,
+        alpha_max=chair.alpha_max,
     )
 
 

@@ -1,0 +1,113 @@
+"""Policy switching on demand (paper §4.4): the whole set steps, the pick drives, bumplessly."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from paretochair.policies.errors import ParetoSetError, SelectionError
+from paretochair.policies.objectives import Constraint
+from paretochair.policies.paretoset import ParetoSet, Provenance
+from paretochair.policies.rnn import RNNPolicy
+from paretochair.sim.drive import PolicyDriver, drive
+from paretochair.sim.errors import SimError
+from paretochair.sim.pymunk_backend import PymunkChair
+from paretochair.sim.shuttle import ShuttleRules, chair_limits, policy_spec
+from paretochair.sim.switching import PreferenceChange, SwitchingDriver
+from paretochair.sim.world import load_world
+
+WORLD = load_world("shuttle-run")
+OBJECTIVES = ShuttleRules().objectives
+
+
+def _set(n: int = 4, seed: int = 3, period: float | None = None) -> ParetoSet:
+    spec = policy_spec(WORLD)
+    rng = np.random.default_rng(seed)
+    params = rng.uniform(-4, 4, (n, spec.n_params))
+    # policy i: laps rise and power rises with i, so "speed" picks the last, "power" the first
+    values = np.array([[i + 1.0, 0.0, 100.0 * (i + 1)] for i in range(n)])
+    return ParetoSet(
+        objectives=OBJECTIVES,
+        spec=spec,
+        params=params,
+        values=values,
+        spread=np.zeros_like(values),
+        constraints=(Constraint("no-goal"),),
+        violations=np.zeros((n, 1)),
+        control_period=WORLD.control_period if period is None else period,
+        limits=chair_limits(WORLD),
+        provenance=Provenance(problem="shuttle-run"),
+    )
+
+
+SPEED = {"laps": 1.0, "power": 0.0}
+SAVER = {"laps": 0.0, "power": 1.0}
+
+
+def test_single_preference_drives_exactly_like_that_policy_alone():
+    pset = _set()
+    switching = SwitchingDriver(WORLD, pset, [PreferenceChange(0, SPEED)])
+    assert switching.selections[0].index == 3
+    alone = PolicyDriver(RNNPolicy(pset.spec, pset.params[3]))
+    a = drive(WORLD, switching, 300)
+    b = drive(WORLD, alone, 300)
+    assert np.array_equal(a.trajectory.x, b.trajectory.x)
+    assert np.array_equal(a.trajectory.theta, b.trajectory.theta)
+    assert np.all(switching.active == 3)
+
+
+def test_switch_is_bumpless_new_policy_continues_from_its_warm_state():
+    pset = _set()
+    k = 150
+    switching = SwitchingDriver(
+        WORLD, pset, [PreferenceChange(0, SAVER), PreferenceChange(k, SPEED)]
+    )
+    first, second = (s.index for s in switching.selections)
+    assert (first, second) == (0, 3)
+    got = drive(WORLD, switching, 300)
+
+    # reference: both policies fed every scan from step 0; the first commands, then the second
+    chair = PymunkChair(WORLD)
+    pa = RNNPolicy(pset.spec, pset.params[first])
+    pb = RNNPolicy(pset.spec, pset.params[second])
+    ha, hb = pa.reset(), pb.reset()
+    xs = [chair.pose.x]
+    for step in range(300):
+        obs = chair.scan().segments
+        act_a, ha = pa.step(obs, ha)
+        act_b, hb = pb.step(obs, hb)
+        act = act_a if step < k else act_b
+        xs.append(chair.step(float(act[0]), float(act[1])).pose.x)
+    assert np.array_equal(got.trajectory.x, np.array(xs))
+    assert list(switching.active[:k]) == [first] * k
+    assert list(switching.active[k:]) == [second] * (300 - k)
+
+
+def test_set_for_another_control_period_is_refused():
+    with pytest.raises(ParetoSetError, match="control period"):
+        SwitchingDriver(WORLD, _set(period=0.1), [PreferenceChange(0, SPEED)])
+
+
+def test_bad_preference_is_refused_before_driving():
+    with pytest.raises(SelectionError, match="speed"):
+        SwitchingDriver(
+            WORLD, _set(), [PreferenceChange(0, SPEED), PreferenceChange(5, {"speed": 1})]
+        )
+
+
+@pytest.mark.parametrize(
+    "schedule",
+    [[], [PreferenceChange(3, SPEED)], [PreferenceChange(0, SPEED), PreferenceChange(0, SAVER)]],
+)
+def test_bad_schedule_is_refused(schedule):
+    with pytest.raises(SimError):
+        SwitchingDriver(WORLD, _set(), schedule)
+
+
+def test_policy_for_another_laser_is_refused():
+    pset = _set()
+    other = dataclasses.replace(WORLD, laser=dataclasses.replace(WORLD.laser, segments=3))
+    with pytest.raises(SimError, match="laser segments"):
+        SwitchingDriver(other, pset, [PreferenceChange(0, SPEED)])

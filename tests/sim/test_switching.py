@@ -10,7 +10,7 @@ import pytest
 from paretochair.policies.errors import ParetoSetError, SelectionError
 from paretochair.policies.objectives import Constraint
 from paretochair.policies.paretoset import ParetoSet, Provenance
-from paretochair.policies.rnn import RNNPolicy
+from paretochair.policies.rnn import RNNPolicy, RNNSpec
 from paretochair.sim.drive import PolicyDriver, drive
 from paretochair.sim.errors import SimError
 from paretochair.sim.pymunk_backend import PymunkChair
@@ -50,6 +50,7 @@ def test_single_preference_drives_exactly_like_that_policy_alone():
     pset = _set()
     switching = SwitchingDriver(WORLD, pset, [PreferenceChange(0, SPEED)])
     assert switching.selections[0].index == 3
+    assert isinstance(pset.spec, RNNSpec)
     alone = PolicyDriver(RNNPolicy(pset.spec, pset.params[3]))
     a = drive(WORLD, switching, 300)
     b = drive(WORLD, alone, 300)
@@ -70,6 +71,7 @@ def test_switch_is_bumpless_new_policy_continues_from_its_warm_state():
 
     # reference: both policies fed every scan from step 0; the first commands, then the second
     chair = PymunkChair(WORLD)
+    assert isinstance(pset.spec, RNNSpec)
     pa = RNNPolicy(pset.spec, pset.params[first])
     pb = RNNPolicy(pset.spec, pset.params[second])
     ha, hb = pa.reset(), pb.reset()

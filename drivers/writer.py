@@ -1,0 +1,212 @@
+"""Sending frames: encoders with their own alive counters, and non-blocking writers.
+
+The velocity command is sent by the control loop itself, every tick, with
+``timeout=0``: a full transmit queue or a send error becomes a counted fault and the
+call returns at once — the loop never hangs on the bus. There is deliberately no kernel
+broadcast task (``send_periodic``): it would keep repeating the last command after the
+loop froze, whereas a frozen loop must send nothing so that the motor controller's own
+command time-out brakes the chair.
+
+Values are validated against the DBC before anything is encoded: NaN, infinities and
+out-of-range values raise :class:`~paretochair.drivers.errors.EncodeError` and nothing is
+sent. The alive counter advances only when a frame actually went out, so a failed send
+does not show up as a lost frame at the receiver.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+from collections import Counter
+from dataclasses import dataclass
+from enum import StrEnum
+from types import MappingProxyType
+from typing import TYPE_CHECKING
+
+import can
+
+from .bus import CanBus, as_can_bus
+from .codec import Codec
+from .e2e import AliveCounter
+from .health import DriverFault
+from .messages import MessageValue, VelocityCommand
+from .protocol import MessageSpec
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+log = logging.getLogger(__name__)
+
+
+class FrameEncoder:
+    """Encodes message values into python-can frames, one alive counter per message."""
+
+    def __init__(self, codec: Codec | None = None) -> None:
+        """Create an encoder for ``codec``'s protocol (default: the shipped DBC)."""
+        self.codec = codec if codec is not None else Codec()
+        self._counters: dict[str, AliveCounter] = {
+            name: AliveCounter() for name, spec in self.codec.protocol.messages.items() if spec.e2e
+        }
+
+    def counter(self, message: str) -> int | None:
+        """The counter the next frame of ``message`` will carry (None: not E2E)."""
+        counter = self._counters.get(message)
+        return None if counter is None else counter.value
+
+    def encode(self, value: MessageValue, *, advance: bool = True) -> can.Message:
+        """The frame of ``value``, with its counter and CRC.
+
+        Args:
+            value: A message value.
+            advance: Step the message's counter now (a frame encoded but never sent then
+                shows up as one lost frame at the receiver); pass False and call
+                :meth:`advance` after a successful send instead.
+
+        Raises:
+            EncodeError: the value does not fit the DBC; the counter is not advanced.
+        """
+        spec = self.codec.spec_for(value)
+        counter = self._counters.get(spec.name)
+        _, data = self.codec.encode(value, None if counter is None else counter.value)
+        if advance and counter is not None:
+            counter.advance()
+        return make_frame(spec, data)
+
+    def advance(self, message: str) -> None:
+        """Step the counter of ``message`` (after its frame went out)."""
+        counter = self._counters.get(message)
+        if counter is not None:
+            counter.advance()
+
+
+def make_frame(spec: MessageSpec, data: bytes) -> can.Message:
+    """A classic, standard-ID python-can data frame of ``spec`` carrying ``data``."""
+    return can.Message(
+        arbitration_id=spec.frame_id,
+        data=data,
+        dlc=len(data),
+        is_extended_id=False,
+        is_fd=False,
+    )
+
+
+class SendResult(StrEnum):
+    """What happened to one send."""
+
+    SENT = "sent"
+    """The frame is in the transmit queue."""
+    QUEUE_FULL = "queue_full"
+    """The transmit queue was full: the frame was dropped (fault ``tx_queue_full``)."""
+    ERROR = "error"
+    """The interface refused the frame (fault ``tx_error``)."""
+
+
+@dataclass(frozen=True)
+class WriterStats:
+    """Counters of a writer."""
+
+    sent: Mapping[str, int]
+    """Frames sent per message."""
+    failed: Mapping[SendResult, int]
+    """Failed sends per result."""
+    last_error: str | None
+    """The last send error, for the log."""
+    last_result: SendResult | None
+    """Result of the most recent send (None: nothing sent yet)."""
+
+    @property
+    def faults(self) -> frozenset[DriverFault]:
+        """Faults of the most recent send (empty once a send succeeds again)."""
+        return frozenset(_RESULT_FAULT[r] for r in (self.last_result,) if r in _RESULT_FAULT)
+
+
+_RESULT_FAULT = {
+    SendResult.QUEUE_FULL: DriverFault.TX_QUEUE_FULL,
+    SendResult.ERROR: DriverFault.TX_ERROR,
+}
+
+
+class FrameWriter:
+    """Sends any message value on a bus from the caller's thread, never blocking.
+
+    Meant for one thread (the control loop, or the simulator's publisher); it does not
+    close the bus.
+    """
+
+    def __init__(self, bus: CanBus | can.BusABC, codec: Codec | None = None) -> None:
+        """Write to ``bus`` with ``codec``'s protocol (default: the shipped DBC)."""
+        self._bus = as_can_bus(bus)
+        self.encoder = FrameEncoder(codec)
+        self._sent: Counter[str] = Counter()
+        self._failed: Counter[SendResult] = Counter()
+        self._last_error: str | None = None
+        self._last_result: SendResult | None = None
+
+    def send(self, value: MessageValue) -> SendResult:
+        """Encode ``value`` and hand it to the bus with ``timeout=0``.
+
+        Raises:
+            EncodeError: the value does not fit the DBC; nothing is sent.
+        """
+        frame = self.encoder.encode(value, advance=False)
+        name = self.encoder.codec.spec_for(value).name
+        result = self._transmit(frame)
+        self._last_result = result
+        if result is SendResult.SENT:
+            self._sent[name] += 1
+            self.encoder.advance(name)
+        else:
+            self._failed[result] += 1
+        return result
+
+    def _transmit(self, frame: can.Message) -> SendResult:
+        try:
+            self._bus.send(frame, timeout=0)
+        except (can.CanError, OSError) as err:
+            self._last_error = f"{type(err).__name__}: {err}"
+            result = SendResult.QUEUE_FULL if _is_queue_full(err) else SendResult.ERROR
+            log.warning("CAN send of 0x%03X failed (%s): %s", frame.arbitration_id, result, err)
+            return result
+        return SendResult.SENT
+
+    def stats(self) -> WriterStats:
+        """A copy of the counters."""
+        return WriterStats(
+            sent=MappingProxyType(dict(self._sent)),
+            failed=MappingProxyType(dict(self._failed)),
+            last_error=self._last_error,
+            last_result=self._last_result,
+        )
+
+
+def _is_queue_full(err: BaseException) -> bool:
+    # SocketCAN: ENOBUFS from send(), or "Transmit buffer full" when the socket was not
+    # writable within the timeout; virtual: a receiver's bounded queue is full.
+    code = getattr(err, "error_code", None)
+    if code == errno.ENOBUFS or getattr(err, "errno", None) == errno.ENOBUFS:
+        return True
+    text = str(err)
+    return "buffer full" in text or "Could not send message to one or more recipients" in text
+
+
+class CommandWriter:
+    """The daemon's velocity-command sender: one :class:`VelocityCommand` per control tick."""
+
+    def __init__(self, bus: CanBus | can.BusABC, codec: Codec | None = None) -> None:
+        """Write commands to ``bus``."""
+        self._writer = FrameWriter(bus, codec)
+
+    def send(self, command: VelocityCommand) -> SendResult:
+        """Send ``command`` now without blocking.
+
+        Raises:
+            EncodeError: NaN, infinite or out-of-range values; nothing is sent.
+            TypeError: ``command`` is not a VelocityCommand.
+        """
+        if not isinstance(command, VelocityCommand):
+            raise TypeError(f"expected a VelocityCommand, got {type(command).__name__}")
+        return self._writer.send(command)
+
+    def stats(self) -> WriterStats:
+        """Counters of sent and failed commands."""
+        return self._writer.stats()

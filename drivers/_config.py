@@ -65,8 +65,18 @@ def _convert(value: object, hint: Any, where: str) -> Any:
     if origin is tuple:
         if not isinstance(value, list | tuple):
             raise DriverConfigError(f"{where}: expected a list, got {value!r}")
-        item = args[0] if args else Any
-        return tuple(_convert(v, item, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]
+            items = [args[0]] * len(value)
+        elif args:  # a fixed-length tuple[X, Y]
+            if len(args) != len(value):
+                raise DriverConfigError(f"{where}: expected {len(args)} items, got {value!r}")
+            items = list(args)
+        else:
+            items = [Any] * len(value)
+        return tuple(
+            _convert(v, t, f"{where}[{i}]")
+            for i, (v, t) in enumerate(zip(value, items, strict=True))
+        )
     if hint is Any:
         return value
     if dataclasses.is_dataclass(hint) and isinstance(hint, type):

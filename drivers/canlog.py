@@ -248,12 +248,12 @@ def _read(path: str | Path) -> Iterator[can.Message]:
         raise CanLogError(f"{path}: no such log file")
     try:
         reader = can.LogReader(path)
-    except (OSError, ValueError) as err:
-        raise CanLogError(f"{path}: cannot read the log: {err}") from err
+    except Exception as err:  # python-can's readers fail on a corrupt header in many ways
+        raise CanLogError(f"{path}: cannot read the log: {type(err).__name__}: {err}") from err
     try:
         yield from reader
-    except (OSError, ValueError, EOFError) as err:  # truncated or corrupt file
-        raise CanLogError(f"{path}: cannot read the log: {err}") from err
+    except Exception as err:  # python-can's readers fail on a corrupt file in many ways
+        raise CanLogError(f"{path}: cannot read the log: {type(err).__name__}: {err}") from err
     finally:
         reader.stop()
 

@@ -29,6 +29,7 @@ from types import MappingProxyType
 from typing import Any
 
 import can
+import cantools.database
 
 from .codec import Codec
 from .e2e import CounterStatus, E2EConfig, E2EMonitor, E2EState, e2e_crc
@@ -248,7 +249,11 @@ class FrameDecoder:
                     RejectReason.BAD_CRC,
                     f"crc 0x{data[spec.crc_byte]:02X}, computed 0x{want:02X}",
                 )
-        raw = self.codec.protocol.decode_raw(spec, data)
+        try:
+            raw = self.codec.protocol.decode_raw(spec, data)
+        except cantools.database.DecodeError as err:
+            # cantools refuses a multiplexer value that selects no signals.
+            return Rejected(spec.name, RejectReason.OUT_OF_RANGE, str(err))
         bad = _range_violation(spec, plan.checked, raw)
         if bad is not None:
             return Rejected(spec.name, RejectReason.OUT_OF_RANGE, bad)

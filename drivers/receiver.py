@@ -201,6 +201,10 @@ class Receiver:
             on_accept: Called in the reader thread with (message name, stamped value) for
                 every accepted frame; must be quick; its exceptions are counted, not raised.
             clock: The monotonic clock that stamps frames (tests may pass their own).
+
+        Raises:
+            DriverConfigError: a bad message name or E2E setting, or the bus already has
+                an active receiver.
         """
         self.config = config if config is not None else ReceiverConfig()
         self._decoder = FrameDecoder(
@@ -231,7 +235,12 @@ class Receiver:
         self._closed = False
         raw_bus = as_can_bus(bus)
         self._listener = _Listener(self)
-        self._notifier = can.Notifier(raw_bus, [self._listener], timeout=self.config.poll_timeout_s)
+        try:
+            self._notifier = can.Notifier(
+                raw_bus, [self._listener], timeout=self.config.poll_timeout_s
+            )
+        except ValueError as err:  # python-can: the bus already feeds an active Notifier
+            raise DriverConfigError(f"cannot receive from {raw_bus.channel_info}: {err}") from err
 
     # ----------------------------------------------------------------- reading
 

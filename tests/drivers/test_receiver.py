@@ -223,6 +223,12 @@ def test_close_is_idempotent_and_marks_the_reader_stopped(pair):
         assert again.snapshot().health.reader_alive
 
 
+def test_one_active_receiver_per_bus(pair):
+    _, rx = pair
+    with Receiver(rx), pytest.raises(DriverConfigError, match="multiple active Notifier"):
+        Receiver(rx)
+
+
 def test_wait_for_times_out_with_none(pair):
     _, rx = pair
     with Receiver(rx) as receiver:

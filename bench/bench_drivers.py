@@ -90,6 +90,9 @@ def bench_decoder(codec: Codec, frames: list[can.Message], rounds: int) -> tuple
     """Best-of-rounds frames/s of FrameDecoder.feed, and the share accepted."""
     best = 0.0
     accepted = 0
+    warm = FrameDecoder(codec, simulation=True)
+    for msg in frames[:500]:  # warm caches and lazy imports before timing
+        warm.feed(msg, msg.timestamp)
     for _ in range(rounds):
         decoder = FrameDecoder(codec, simulation=True)
         feed = decoder.feed
@@ -106,6 +109,8 @@ def bench_cantools(codec: Codec, frames: list[can.Message], rounds: int) -> floa
     """Best-of-rounds frames/s of cantools' raw decode alone (no validation)."""
     by_id = codec.protocol.by_id
     best = 0.0
+    for msg in frames[:500]:
+        by_id[msg.arbitration_id].db_message.decode(msg.data, decode_choices=False, scaling=False)
     for _ in range(rounds):
         t0 = time.perf_counter()
         for msg in frames:

@@ -216,6 +216,15 @@ class Receiver:
             for name, spec in self.codec.protocol.messages.items()
             if self.codec.bindings[name].value_type is Heartbeat
         }
+        unplaced = sorted(
+            name
+            for name in self._decoder.consumed
+            if name not in _FIELD_OF
+            and name not in self._heartbeat_node
+            and self.codec.bindings[name].value_type is not RangeGroup
+        )
+        if unplaced:
+            raise DriverConfigError(f"the receiver has no snapshot field for {unplaced}")
         self._clock = clock
         self._on_accept = on_accept
         self._cond = threading.Condition(threading.Lock())

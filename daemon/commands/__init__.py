@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from . import policies, sim, version
+from . import can, policies, sim, version
 
 Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
@@ -14,4 +14,5 @@ COMMANDS: tuple[Register, ...] = (
     version.register,
     policies.register,
     sim.register,
+    can.register,
 )

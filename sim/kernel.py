@@ -19,40 +19,54 @@ k is (cos(θ + a_k), sin(θ + a_k)), formed by angle addition from the per-step 
 sin θ and the precomputed cos a_k, sin a_k (two trig calls per step, not 2 per ray).
 Axis-aligned boxes (:meth:`World.aabbs`) use the slab method with per-step inverse
 directions; every other obstacle edge (rotated boxes, polygons, segments) a generic
-ray-segment intersection. The reading is the distance to the first obstacle *edge* the
-ray meets (so a ray starting inside a box reads the distance to the edge it leaves by),
-or ``range``. Before the ray loop an obstacle is culled, exactly (it could not be hit by
-any ray), when it lies farther than ``range`` from the origin or, for a field of view of
-at most 180°, wholly behind the origin (every ray has a positive component along the
-heading). With range noise, ray k gets ``range_std · N(0, 1)`` and is clipped to
-[0, range]; the observation is each segment's minimum.
+ray-segment intersection. A ray reads the distance to the first obstacle edge it meets,
+or ``range``; a laser whose origin is inside (or on) a box or polygon is blind and every
+ray reads 0, as in the pymunk backend. Before the ray loop an obstacle is culled,
+exactly (no ray could hit it), when it lies farther than ``range`` from the origin or,
+for a field of view of at most 180°, wholly behind the origin (every ray has a positive
+component along the heading). With range noise, ray k gets ``range_std · N(0, 1)`` and
+is clipped to [0, range]; the observation is each segment's minimum.
 
 **Act, drive, move** as the rules say; the RNN is :func:`policies.rnn.rnn_step` written
 as scalar loops (sigmoid as ``1/(1 + e^{-x})``, equal to the numpy form within 1e-15).
 
-**Contact and its resolution.** The footprint at the attempted pose (after the move)
-*overlaps* an obstacle when it touches or crosses one of its edges or its centre lies
-inside a box or polygon (even-odd rule); a touch counts. For a circle: distance from the
-centre to an axis-aligned box (clamped difference) or to an edge ≤ radius. For a
-rectangle: the separating-axis test, non-strict (touching is not separated), against each
-axis-aligned box (world axes and the chair's axes) and each other edge (the chair's axes
-and the edge's normal). If the attempted pose overlaps, the step is a contact step and
-the kernel **refuses the translation**: the chair stays at its old position, keeping the
-new heading if the footprint at (old position, new heading) does not overlap, else the old
-heading too (for a circle about the axle the rotation is always kept). The applied
-velocities are *not* zeroed (the wheels spin against the wall, as the rules' odometry and
-power say), so a policy that keeps pushing is in contact every step until it turns away.
-pymunk instead resolves a contact by its physical collision response (the chair slides
-along the wall), so the backends only agree on contact-free stretches.
+**Contact.** The footprint at the attempted pose (after the move) *overlaps* an obstacle
+when it touches or crosses one of its edges or its centre lies inside a box or polygon
+(even-odd rule); a touch counts. For a circle: distance from the centre to an
+axis-aligned box (clamped difference) or to an edge ≤ radius. For a rectangle: the
+separating-axis test, non-strict, against each axis-aligned box (world axes and the
+chair's axes) and each other edge (the chair's axes and the edge's normal). If the
+attempted pose overlaps, the step is a contact step.
+
+**Resolution: slide, never enter** (:func:`_resolve`). Every pose the kernel keeps is
+free. On a contact step the *blocker* is the obstacle, among those the attempted pose
+overlaps, that was nearest at the old pose, and n its separating normal there (the
+separating axis of largest gap; for a circle the direction from its closest point to the
+centre). The translation loses its component into the blocker beyond the old gap minus
+:data:`SLIDE_MARGIN` (1 µm) and keeps its tangential part: the chair closes in on the
+wall and slides along it, like a chair scraping a wall. If that pose still overlaps (a
+second obstacle: a corner), the translation is refused; the new heading is kept whenever
+the footprint there is free (always, for a circle about the axle). The applied
+velocities are not zeroed (the wheels spin against the wall, as the rules' odometry and
+power say), so a chair that keeps pushing is in contact every step until it turns away.
+This departs from plain "refuse the translation": a chair that only refuses sticks to
+any wall it grazes, which changed the lap count of 5 of 30 sample policies against
+pymunk, two of them by 2 (measured); sliding matches pymunk's behaviour, whose collision
+response lets the chair sink up to one step's travel into the wall and pushes it back
+out along the normal in the next step (and, for a rectangle, also turns it, which the
+kernel does not). The
+backends therefore agree exactly on contact-free stretches and only statistically after
+a contact (tests/sim/test_kernel.py says how closely).
 
 **Noise.** Counter-based, so a chair's draws depend only on its seed and the step, never
 on its position in the batch or the thread count: ``key = splitmix64(seed ^ SEED_SALT)``
 and the j-th 64-bit draw of a chair is ``splitmix64(key + j · GOLDEN)`` (the splitmix64
 finaliser of Steele, Lea & Flood 2014, applied to a Weyl sequence: a counter-based
-generator whose state is the counter). A standard normal is Box–Muller on two such draws
-(53-bit uniforms, the first in (0, 1]). Step s uses draws ``2·(s·(R + 2) + k)`` and the
-next for ray k < R, then the two slots k = R, R + 1 for odometry on v and ω. Noise-free
-worlds draw nothing and are bit-for-bit deterministic.
+generator whose state is the counter). Draws 2p and 2p + 1 (53-bit uniforms, the first in
+(0, 1]) give normals 2p and 2p + 1 by Box–Muller (its cosine and sine outputs). With R
+rays and P = ceil(R/2) + 1, step s uses normal 2·s·P + k for ray k and normals
+2·s·P + 2(P - 1) and the next for odometry on v and ω (:func:`noise_normals` gives the
+stream). Noise-free worlds draw nothing.
 
 **Determinism.** float64 throughout, ``fastmath=False`` (no reassociation, no FMA
 contraction), and no value ever crosses between chairs, so a chair's result is the same
@@ -87,7 +101,7 @@ SeedArray = npt.NDArray[np.uint64]
 
 _T = TypeVar("_T")
 #: numba's thread pool size (NUMBA_NUM_THREADS; read once, the pool is fixed at start-up).
-_MAX_THREADS = int(vars(nb.config)["NUMBA_NUM_THREADS"])
+MAX_THREADS = int(vars(nb.config)["NUMBA_NUM_THREADS"])
 
 
 class KernelInputError(SimError, ValueError):
@@ -176,14 +190,16 @@ def _chair_key(seed: np.uint64) -> np.uint64:
 
 
 @_jit
-def _normal(key: np.uint64, slot: np.int64) -> float:
-    """The standard normal of one (key, slot): Box–Muller on draws 2·slot and 2·slot + 1."""
-    j = np.uint64(2 * slot)
+def _normal_pair(key: np.uint64, pair: int) -> tuple[float, float]:
+    """Standard normals 2·pair and 2·pair + 1 of a stream: both Box–Muller outputs of
+    draws 2·pair and 2·pair + 1."""
+    j = np.uint64(2 * pair)
     r1 = _splitmix64(key + j * _GOLDEN)
     r2 = _splitmix64(key + (j + np.uint64(1)) * _GOLDEN)
     u1 = 1.0 - float(r1 >> _S11) * _TWO_POW_M53  # (0, 1]: log never sees 0
     u2 = float(r2 >> _S11) * _TWO_POW_M53
-    return math.sqrt(-2.0 * math.log(u1)) * math.cos(_TWO_PI * u2)
+    radius = math.sqrt(-2.0 * math.log(u1))
+    return radius * math.cos(_TWO_PI * u2), radius * math.sin(_TWO_PI * u2)
 
 
 # ----------------------------------------------------------------------------- policy
@@ -241,6 +257,7 @@ def _cast(
     ray_sa: FloatArray,
     aabbs: FloatArray,
     edges: FloatArray,
+    closed: IntArray,
     max_range: float,
     half_plane_cull: bool,
     dx: FloatArray,
@@ -252,8 +269,13 @@ def _cast(
     """Ranges of every ray from origin (ox, oy), heading (c, s) = (cos θ, sin θ), into out.
 
     dx, dy, ix, iy are scratch arrays of the ray count (directions, inverse directions).
+    An origin inside (or on) a box or polygon is blind: every ray reads 0.
     """
     n = ray_ca.shape[0]
+    if closed.shape[0] > 0 and _inside_closed(ox, oy, edges, closed):
+        for k in range(n):
+            out[k] = 0.0
+        return
     for k in range(n):
         ddx = c * ray_ca[k] - s * ray_sa[k]
         ddy = s * ray_ca[k] + c * ray_sa[k]
@@ -271,6 +293,10 @@ def _cast(
         # Cull: nearest point of the box beyond range, or the whole box behind the origin.
         qx = max(x0, 0.0, -x1)
         qy = max(y0, 0.0, -y1)
+        if qx == 0.0 and qy == 0.0:
+            for k in range(n):
+                out[k] = 0.0
+            return
         if qx * qx + qy * qy > r2:
             continue
         if half_plane_cull and max(x0 * c, x1 * c) + max(y0 * s, y1 * s) < 0.0:
@@ -431,6 +457,218 @@ def _overlaps(
     return _circle_overlaps(px, py, params[P_RADIUS], aabbs, edges, closed)
 
 
+#: Clearance a slide leaves between the footprint and the obstacle it slides along, m.
+SLIDE_MARGIN = 1e-6
+
+
+@_jit
+def _circle_gap(
+    px: float, py: float, qx: float, qy: float, radius: float
+) -> tuple[float, float, float]:
+    """(gap, nx, ny): clearance from the circle at p to the point q, and the unit normal
+    from q to p."""
+    dx = px - qx
+    dy = py - qy
+    d = math.sqrt(dx * dx + dy * dy)
+    if d == 0.0:
+        return -radius, 0.0, 0.0
+    return d - radius, dx / d, dy / d
+
+
+@_jit
+def _rect_box_gap(
+    px: float,
+    py: float,
+    c: float,
+    s: float,
+    hl: float,
+    hw: float,
+    x0: float,
+    y0: float,
+    x1: float,
+    y1: float,
+) -> tuple[float, float, float]:
+    """(gap, nx, ny) of a rectangle against an axis-aligned box by SAT: the largest
+    separation over the four axes (negative: the least overlap) and that axis, pointing
+    from the box towards the rectangle."""
+    ac = abs(c)
+    as_ = abs(s)
+    cx = 0.5 * (x0 + x1) - px
+    cy = 0.5 * (y0 + y1) - py
+    hx = 0.5 * (x1 - x0)
+    hy = 0.5 * (y1 - y0)
+    gap = abs(cx) - hx - (hl * ac + hw * as_)
+    nx = -1.0 if cx > 0.0 else 1.0
+    ny = 0.0
+    g = abs(cy) - hy - (hl * as_ + hw * ac)
+    if g > gap:
+        gap = g
+        nx = 0.0
+        ny = -1.0 if cy > 0.0 else 1.0
+    du = cx * c + cy * s
+    g = abs(du) - hl - (hx * ac + hy * as_)
+    if g > gap:
+        gap = g
+        sg = -1.0 if du > 0.0 else 1.0
+        nx = sg * c
+        ny = sg * s
+    dw = -cx * s + cy * c
+    g = abs(dw) - hw - (hx * as_ + hy * ac)
+    if g > gap:
+        gap = g
+        sg = -1.0 if dw > 0.0 else 1.0
+        nx = -sg * s
+        ny = sg * c
+    return gap, nx, ny
+
+
+@_jit
+def _rect_edge_gap(
+    px: float,
+    py: float,
+    c: float,
+    s: float,
+    hl: float,
+    hw: float,
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+) -> tuple[float, float, float]:
+    """(gap, nx, ny) of a rectangle against the segment a-b by SAT (see _rect_box_gap)."""
+    ax -= px
+    ay -= py
+    bx -= px
+    by -= py
+    pa = ax * c + ay * s
+    pb = bx * c + by * s
+    gap = max(min(pa, pb) - hl, -hl - max(pa, pb))
+    sg = -1.0 if pa + pb > 0.0 else 1.0
+    nx = sg * c
+    ny = sg * s
+    qa = -ax * s + ay * c
+    qb = -bx * s + by * c
+    g = max(min(qa, qb) - hw, -hw - max(qa, qb))
+    if g > gap:
+        gap = g
+        sg = -1.0 if qa + qb > 0.0 else 1.0
+        nx = -sg * s
+        ny = sg * c
+    ex = bx - ax
+    ey = by - ay
+    el = math.sqrt(ex * ex + ey * ey)
+    enx = -ey / el
+    eny = ex / el
+    dn = ax * enx + ay * eny
+    g = abs(dn) - hl * abs(c * enx + s * eny) - hw * abs(-s * enx + c * eny)
+    if g > gap:
+        gap = g
+        sg = -1.0 if dn > 0.0 else 1.0
+        nx = sg * enx
+        ny = sg * eny
+    return gap, nx, ny
+
+
+@_jit
+def _gap(
+    px: float,
+    py: float,
+    c: float,
+    s: float,
+    params: FloatArray,
+    aabbs: FloatArray,
+    edges: FloatArray,
+    j: int,
+) -> tuple[float, float, float]:
+    """(gap, nx, ny) of the footprint at (px, py, heading (c, s)) against obstacle j:
+    aabbs[j] for j < K, else edges[j - K]. gap <= 0 means they overlap or touch."""
+    k = aabbs.shape[0]
+    if params[P_RECT] != 0.0:
+        hl = params[P_HALF_LEN]
+        hw = params[P_HALF_WID]
+        if j < k:
+            return _rect_box_gap(
+                px, py, c, s, hl, hw, aabbs[j, 0], aabbs[j, 1], aabbs[j, 2], aabbs[j, 3]
+            )
+        e = j - k
+        return _rect_edge_gap(
+            px, py, c, s, hl, hw, edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+        )
+    r = params[P_RADIUS]
+    if j < k:
+        qx = min(max(px, aabbs[j, 0]), aabbs[j, 2])
+        qy = min(max(py, aabbs[j, 1]), aabbs[j, 3])
+        return _circle_gap(px, py, qx, qy, r)
+    e = j - k
+    ax = edges[e, 0]
+    ay = edges[e, 1]
+    ex = edges[e, 2] - ax
+    ey = edges[e, 3] - ay
+    t = min(max(((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey), 0.0), 1.0)
+    return _circle_gap(px, py, ax + t * ex, ay + t * ey, r)
+
+
+@_jit
+def _resolve(
+    x: float,
+    y: float,
+    th: float,
+    nx: float,
+    ny: float,
+    nth: float,
+    params: FloatArray,
+    aabbs: FloatArray,
+    edges: FloatArray,
+    closed: IntArray,
+) -> tuple[float, float, float]:
+    """The pose after a contact step from the free pose (x, y, th) towards (nx, ny, nth).
+
+    The *blocker* is the obstacle, among those the attempted pose overlaps, that was
+    nearest at the old pose; n is its separating normal at the old pose (SAT axis of
+    largest separation; for a circle, from the obstacle's closest point to the centre)
+    and ``gap`` that separation. The translation's component along -n is cut to at most
+    ``gap - SLIDE_MARGIN`` and its tangential part kept: the chair slides along the
+    blocker and closes in on it, but never reaches it (moving along a separating axis's
+    normal line keeps a convex obstacle at least as far). The first free pose of
+    (slid position, new heading), (slid position, old heading) [rectangle only],
+    (old position, new heading), (old position, old heading) is taken; the last is the
+    old pose itself, free by induction.
+    """
+    co = math.cos(th)
+    so = math.sin(th)
+    cn = math.cos(nth)
+    sn = math.sin(nth)
+    best = math.inf
+    bnx = 0.0
+    bny = 0.0
+    for j in range(aabbs.shape[0] + edges.shape[0]):
+        g_new, _, _ = _gap(nx, ny, cn, sn, params, aabbs, edges, j)
+        if g_new > 0.0:
+            continue
+        g_old, ex, ey = _gap(x, y, co, so, params, aabbs, edges, j)
+        if g_old < best:
+            best = g_old
+            bnx = ex
+            bny = ey
+    tx = nx - x
+    ty = ny - y
+    into = tx * bnx + ty * bny
+    if into < 0.0 and best < math.inf:
+        allowed = max(best - SLIDE_MARGIN, 0.0)
+        tx -= (into + min(-into, allowed)) * bnx
+        ty -= (into + min(-into, allowed)) * bny
+    sx = x + tx
+    sy = y + ty
+    if not _overlaps(sx, sy, nth, params, aabbs, edges, closed):
+        return sx, sy, nth
+    rect = params[P_RECT] != 0.0
+    if rect and not _overlaps(sx, sy, th, params, aabbs, edges, closed):
+        return sx, sy, th
+    if not rect or not _overlaps(x, y, nth, params, aabbs, edges, closed):
+        return x, y, nth
+    return x, y, th
+
+
 # ----------------------------------------------------------------------------- one trial
 @_jit
 def _trial(
@@ -483,11 +721,10 @@ def _trial(
     pow_a = params[P_POW_ALPHA]
     pow_b = params[P_POW_BETA]
     cull = params[P_HALF_PLANE_CULL] != 0.0
-    rect = params[P_RECT] != 0.0
     noisy_range = range_std > 0.0
     noisy_odo = odo_std > 0.0
     key = _chair_key(seed)
-    slots = n_rays + 2
+    pairs = (n_rays + 1) // 2 + 1  # normal pairs per step: the rays', then odometry's
 
     x = params[P_START_X]
     y = params[P_START_Y]
@@ -514,6 +751,7 @@ def _trial(
             ray_sa,
             aabbs,
             edges,
+            closed,
             max_range,
             cull,
             dx,
@@ -523,10 +761,12 @@ def _trial(
             ranges,
         )
         if noisy_range:
-            base = step * slots
-            for k in range(n_rays):
-                r = ranges[k] + range_std * _normal(key, base + k)
-                ranges[k] = min(max(r, 0.0), max_range)
+            base = step * pairs
+            for k in range(0, n_rays, 2):
+                z0, z1 = _normal_pair(key, base + k // 2)
+                ranges[k] = min(max(ranges[k] + range_std * z0, 0.0), max_range)
+                if k + 1 < n_rays:
+                    ranges[k + 1] = min(max(ranges[k + 1] + range_std * z1, 0.0), max_range)
         for q in range(n_in):
             z[q] = max_range
         for k in range(n_rays):
@@ -548,12 +788,11 @@ def _trial(
         nx = x + v * c * dt
         ny = y + v * s * dt
         nth = th + w * dt
-        # 5. Contact: refuse the translation; keep the rotation if it alone is free.
+        # 5. Contact, resolved by sliding along the obstacle (see _resolve).
         if _overlaps(nx, ny, nth, params, aabbs, edges, closed):
             contacts += 1
             in_contact = 1.0
-            if not rect or not _overlaps(x, y, nth, params, aabbs, edges, closed):
-                th = nth
+            x, y, th = _resolve(x, y, th, nx, ny, nth, params, aabbs, edges, closed)
         else:
             in_contact = 0.0
             x = nx
@@ -563,9 +802,9 @@ def _trial(
         v_meas = v
         w_meas = w
         if noisy_odo:
-            base = step * slots + n_rays
-            v_meas = v * (1.0 + odo_std * _normal(key, base))
-            w_meas = w * (1.0 + odo_std * _normal(key, base + 1))
+            z0, z1 = _normal_pair(key, step * pairs + pairs - 1)
+            v_meas = v * (1.0 + odo_std * z0)
+            w_meas = w * (1.0 + odo_std * z1)
         power += pow_a * abs(v_meas) + pow_b * abs(w_meas)
         # 7. Goal.
         gx = x - tx
@@ -651,6 +890,7 @@ def _cast_poses(
     ray_sa: FloatArray,
     aabbs: FloatArray,
     edges: FloatArray,
+    closed: IntArray,
     params: FloatArray,
     out: FloatArray,
 ) -> None:
@@ -658,30 +898,35 @@ def _cast_poses(
     mx = params[P_MOUNT_X]
     my = params[P_MOUNT_Y]
     cull = params[P_HALF_PLANE_CULL] != 0.0
-    for p in nb.prange(poses.shape[0]):
+    n = poses.shape[0]
+    # Chunks of poses share scratch arrays (allocated once per chunk, as a trial does).
+    chunk = 256
+    for q in nb.prange((n + chunk - 1) // chunk):
         dx = np.empty(n_rays)
         dy = np.empty(n_rays)
         ix = np.empty(n_rays)
         iy = np.empty(n_rays)
-        c = math.cos(poses[p, 2])
-        s = math.sin(poses[p, 2])
-        _cast(
-            poses[p, 0] + mx * c - my * s,
-            poses[p, 1] + mx * s + my * c,
-            c,
-            s,
-            ray_ca,
-            ray_sa,
-            aabbs,
-            edges,
-            params[P_RANGE],
-            cull,
-            dx,
-            dy,
-            ix,
-            iy,
-            out[p],
-        )
+        for p in range(q * chunk, min(n, (q + 1) * chunk)):
+            c = math.cos(poses[p, 2])
+            s = math.sin(poses[p, 2])
+            _cast(
+                poses[p, 0] + mx * c - my * s,
+                poses[p, 1] + mx * s + my * c,
+                c,
+                s,
+                ray_ca,
+                ray_sa,
+                aabbs,
+                edges,
+                closed,
+                params[P_RANGE],
+                cull,
+                dx,
+                dy,
+                ix,
+                iy,
+                out[p],
+            )
 
 
 @_jit
@@ -713,6 +958,16 @@ def _rnn_steps(
     for t in range(z.shape[0]):
         _rnn_step(genome, n_hidden, n_in, n_out, z[t], h, states[t], out_low, out_span, actions[t])
         h = states[t]
+
+
+@_jit
+def _normals(seed: np.uint64, out: FloatArray) -> None:
+    key = _chair_key(seed)
+    for p in range((out.shape[0] + 1) // 2):
+        z0, z1 = _normal_pair(key, p)
+        out[2 * p] = z0
+        if 2 * p + 1 < out.shape[0]:
+            out[2 * p + 1] = z1
 
 
 # ----------------------------------------------------------------------------- Python side
@@ -873,9 +1128,12 @@ class KernelBackend:
             result does not depend on it.
     """
 
+    name = "kernel"
+    """Registry name."""
+
     def __init__(self, threads: int | None = None) -> None:
-        if threads is not None and not 1 <= threads <= _MAX_THREADS:
-            raise KernelInputError(f"threads must be in [1, {_MAX_THREADS}], got {threads}")
+        if threads is not None and not 1 <= threads <= MAX_THREADS:
+            raise KernelInputError(f"threads must be in [1, {MAX_THREADS}], got {threads}")
         self.threads = threads
 
     def run(
@@ -931,7 +1189,7 @@ def cast_rays(world: World, poses: npt.ArrayLike) -> FloatArray:
         raise KernelInputError(f"poses must have shape (N, 3), got {p.shape}")
     cw = compile_world(world)
     out = np.empty((p.shape[0], cw.ray_ca.shape[0]))
-    _cast_poses(p, cw.ray_ca, cw.ray_sa, cw.aabbs, cw.edges, cw.params, out)
+    _cast_poses(p, cw.ray_ca, cw.ray_sa, cw.aabbs, cw.edges, cw.closed, cw.params, out)
     return out
 
 
@@ -979,6 +1237,19 @@ def rnn_rollout(
     return actions, states
 
 
+def noise_normals(seed: int | np.uint64, count: int) -> FloatArray:
+    """Normals 0 .. count-1 of the noise stream of a chair seeded ``seed``.
+
+    With R rays and P = ceil(R / 2) + 1, step s uses normals 2·s·P + k for ray k and
+    2·s·P + 2(P - 1), + 1 for odometry on v and ω (see the module docstring).
+    """
+    if count < 0:
+        raise KernelInputError(f"count must be >= 0, got {count}")
+    out = np.empty(count)
+    _normals(np.uint64(seed), out)
+    return out
+
+
 def warm() -> None:
     """Compile every kernel entry point (once; later processes load numba's cache)."""
     world = load_world("shuttle-run")
@@ -990,6 +1261,7 @@ def warm() -> None:
     cast_rays(world, start)
     footprint_overlaps(world, start)
     rnn_rollout(spec, genomes[0], np.zeros((1, spec.n_inputs)))
+    noise_normals(0, 1)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -48,7 +48,8 @@ def _check(spec: RNNSpec) -> None:
 
 def _pack(spec: RNNSpec, w_hh: FloatArray, w_hz: FloatArray, w_ah: FloatArray) -> FloatArray:
     flat = np.concatenate([w_hh.ravel(), w_hz.ravel(), w_ah.ravel()])
-    return np.clip(flat, spec.lower, spec.upper)
+    packed: FloatArray = np.clip(flat, spec.lower, spec.upper)
+    return packed
 
 
 def cruiser(spec: RNNSpec, rng: np.random.Generator) -> FloatArray:

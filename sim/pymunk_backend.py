@@ -210,6 +210,10 @@ class PymunkChair:
         self._shape: pymunk.Shape | None = None
         self._depth = 0.0
         self._touching = False
+        self._v = self._omega = 0.0
+        self._odo = world.start
+        self.steps = 0
+        """Control steps taken since the last reset."""
         self.reset(pose)
 
     # ------------------------------------------------------------------ state
@@ -232,7 +236,6 @@ class PymunkChair:
         self._omega = 0.0
         self._odo = Pose(p.x, p.y, p.theta)
         self.steps = 0
-        """Control steps taken since the last reset."""
 
     def _make_body(self) -> tuple[pymunk.Body, pymunk.Shape]:
         fp = self.world.chair.footprint
@@ -303,14 +306,16 @@ class PymunkChair:
             dirs = theta + self._ray_angles
             ex = (ox + rng_max * np.cos(dirs)).tolist()
             ey = (oy + rng_max * np.sin(dirs)).tolist()
-            query = self.space.segment_query_first
-            flt = self._ray_filter
-            out = [rng_max] * n
-            for i in range(n):
-                hit = query((ox, oy), (ex[i], ey[i]), 0.0, flt)
-                if hit is not None:
-                    out[i] = hit.alpha * rng_max
-            rays = np.array(out, dtype=np.float64)
+            query, flt, origin = self.space.segment_query_first, self._ray_filter, (ox, oy)
+            rays = np.array(
+                [
+                    rng_max
+                    if (hit := query(origin, end, 0.0, flt)) is None
+                    else hit.alpha * rng_max
+                    for end in zip(ex, ey, strict=True)
+                ],
+                dtype=np.float64,
+            )
         if self._range_std > 0:
             rays = np.clip(rays + self._noise().normal(0.0, self._range_std, n), 0.0, rng_max)
         segments = rays.reshape(self._n_seg, self._per_seg).min(axis=1)

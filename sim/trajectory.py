@@ -16,8 +16,8 @@ Columns: ``t`` simulated time, s; ``x``, ``y`` position of the chair's centre, m
 ``theta`` heading, rad (counter-clockwise from +x, not wrapped); ``v`` applied forward
 speed, m/s; ``omega`` applied turn rate, rad/s; ``contact`` 1 if that step was a contact
 step, else 0; ``lap`` goals reached so far. Row 0 is the start (t = 0, at rest); row k
-is the state after control step k. Floats are written with 17 significant digits, so a
-file read back gives the same numbers bit for bit.
+is the state after control step k. Floats are written as Python's shortest repr that
+reads back to the same double, so a file read back gives the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -105,6 +105,11 @@ class Trajectory:
             TrajectoryError: if the file cannot be written.
         """
         target = Path(path)
+        for label, text in (("world", self.world), ("world_sha256", self.world_sha256)):
+            if len(text.splitlines()) > 1 or text != text.strip():
+                raise TrajectoryError(
+                    f"{target}: {label} must be one line without outer spaces, got {text!r}"
+                )
         buf = io.StringIO()
         buf.write(
             f"{FORMAT_LINE}\n# world: {self.world}\n# world_sha256: {self.world_sha256}\n"
@@ -114,7 +119,7 @@ class Trajectory:
         for row, c, lap in zip(
             floats.tolist(), self.contact.tolist(), self.lap.tolist(), strict=True
         ):
-            buf.write(",".join(f"{value:.17g}" for value in row))
+            buf.write(",".join(repr(value) for value in row))
             buf.write(f",{int(c)},{int(lap)}\n")
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
@@ -128,7 +133,7 @@ class Trajectory:
             except BaseException:
                 Path(tmp).unlink(missing_ok=True)
                 raise
-        except OSError as err:
+        except (OSError, UnicodeEncodeError) as err:
             raise TrajectoryError(f"{target}: cannot write trajectory: {err}") from err
         return target
 

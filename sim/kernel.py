@@ -72,6 +72,12 @@ stream). Noise-free worlds draw nothing.
 contraction), and no value ever crosses between chairs, so a chair's result is the same
 bit for bit alone or at any place in a batch, with any thread count.
 
+**Threads and processes.** Importing this module selects numba's fork-safe threading
+layer (TBB if installed, else numba's workqueue; not GNU OpenMP, which kills a process
+forked after a parallel launch) unless ``NUMBA_THREADING_LAYER`` is set, and launches
+from several Python threads are serialised by a lock: the kernel may be used before the
+evolution forks its worker pool, and from a threaded Dask worker.
+
 Run ``python -m paretochair.sim.kernel --warm`` to compile (and cache) the kernel once.
 """
 
@@ -81,6 +87,7 @@ import argparse
 import math
 import os
 import sys
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar, cast
@@ -102,6 +109,26 @@ SeedArray = npt.NDArray[np.uint64]
 _T = TypeVar("_T")
 #: numba's thread pool size (NUMBA_NUM_THREADS; read once, the pool is fixed at start-up).
 MAX_THREADS = int(vars(nb.config)["NUMBA_NUM_THREADS"])
+
+# numba's default threading layer here is GNU OpenMP, which kills any process forked after
+# a parallel launch ("fork() called from a process already using GNU OpenMP"): the
+# evolution's local process pool forks. "forksafe" picks TBB if installed, else numba's
+# own workqueue. The workqueue is not safe for concurrent launches from several Python
+# threads (a Dask worker with nthreads > 1), so every launch also holds _LAUNCH; the
+# kernel uses every core on its own, so serialising launches costs nothing. An explicit
+# NUMBA_THREADING_LAYER is respected.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    vars(nb.config)["THREADING_LAYER"] = "forksafe"
+_LAUNCH = threading.Lock()
+
+
+def _fresh_lock_after_fork() -> None:
+    """A child forked while another thread held the lock must not inherit it held."""
+    global _LAUNCH  # noqa: PLW0603 (the lock is the module's, replaced only here)
+    _LAUNCH = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_fresh_lock_after_fork)
 
 
 class KernelInputError(SimError, ValueError):
@@ -1093,30 +1120,31 @@ def _simulate(
     contacts = np.zeros(b, dtype=np.int64)
     power = np.zeros(b)
     rec = record if record is not None else np.zeros((1, 1, 1))
-    _run_batch(
-        g,
-        sd,
-        spec.n_hidden,
-        spec.n_inputs,
-        spec.n_outputs,
-        np.ascontiguousarray(spec.input_scale),
-        np.ascontiguousarray(spec.output_low),
-        np.ascontiguousarray(spec.output_span),
-        cw.seg_of_ray,
-        cw.ray_ca,
-        cw.ray_sa,
-        cw.aabbs,
-        cw.edges,
-        cw.closed,
-        cw.params,
-        steps,
-        rec,
-        record is not None,
-        laps,
-        dist,
-        contacts,
-        power,
-    )
+    with _LAUNCH:
+        _run_batch(
+            g,
+            sd,
+            spec.n_hidden,
+            spec.n_inputs,
+            spec.n_outputs,
+            np.ascontiguousarray(spec.input_scale),
+            np.ascontiguousarray(spec.output_low),
+            np.ascontiguousarray(spec.output_span),
+            cw.seg_of_ray,
+            cw.ray_ca,
+            cw.ray_sa,
+            cw.aabbs,
+            cw.edges,
+            cw.closed,
+            cw.params,
+            steps,
+            rec,
+            record is not None,
+            laps,
+            dist,
+            contacts,
+            power,
+        )
     return TrialBatch(laps=laps, final_distance=dist, contact_steps=contacts, power=power)
 
 
@@ -1189,7 +1217,8 @@ def cast_rays(world: World, poses: npt.ArrayLike) -> FloatArray:
         raise KernelInputError(f"poses must have shape (N, 3), got {p.shape}")
     cw = compile_world(world)
     out = np.empty((p.shape[0], cw.ray_ca.shape[0]))
-    _cast_poses(p, cw.ray_ca, cw.ray_sa, cw.aabbs, cw.edges, cw.closed, cw.params, out)
+    with _LAUNCH:
+        _cast_poses(p, cw.ray_ca, cw.ray_sa, cw.aabbs, cw.edges, cw.closed, cw.params, out)
     return out
 
 

@@ -19,8 +19,9 @@ period) for one chair is, in this order:
    the start of the step: ``x += v cos(θ) dt; y += v sin(θ) dt; θ += ω dt``.
 5. **Contact.** A step is a *contact step* when, after the move, the chair's footprint
    overlaps or touches an obstacle. Backends resolve contacts differently (pymunk by its
-   physical collision response, the fast kernel by refusing the translation), so
-   agreement between them is only promised on contact-free stretches.
+   physical collision response, the fast kernel by sliding the chair along the obstacle
+   without entering it), so agreement between them is only promised on contact-free
+   stretches.
 6. **Odometry and power.** The measured velocities are the wheel speeds, i.e. the applied
    (v, ω) of step 3 (times ``1 + N(0, odometry_std)`` with noise) — a chair pushing
    against a wall still spins its wheels and still spends power. Power this step is

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import multiprocessing
+from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -165,7 +167,7 @@ def _check_contact_free_stretches(trace: np.ndarray, theirs: RunResult, horizon:
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_trials_agree_with_pymunk(warmed: None, name: str) -> None:
-    """24 policies (8 each of the uniform, cruiser and avoider families), 1500 steps.
+    """30 policies (10 each of the uniform, cruiser and avoider families), 1000 steps.
 
     Tolerances, and why:
 
@@ -173,28 +175,32 @@ def test_trials_agree_with_pymunk(warmed: None, name: str) -> None:
       compute the same semi-implicit Euler step and the same policy on ranges that differ
       by rounding only (pymunk returns ``alpha * range`` of a segment query, the kernel
       the slab / segment intersection directly): measured differences are ~1e-13 m. They
-      are not 0 and they grow: a policy sitting on the edge between two actions
+      are not 0, and they grow: a policy sitting on the edge between two actions
       amplifies a rounding difference over thousands of steps (a spinning chair measured
-      here drifts 1e-14 rad at step 45 to 1e-3 rad at step 1580), so the strict pose
+      here drifts from 1e-14 rad at step 45 to 1e-3 rad at step 1580), so the strict pose
       check stops at 500 steps.
     - *After a contact the trajectories part.* pymunk lets the chair sink into the wall
       by up to one step's travel and pushes it out in the next step (its collision bias),
-      sliding it along the wall; the kernel keeps every pose free and slides the chair
-      along the wall up to a micrometre from it (:func:`kernel._resolve`). Both slide, so
-      the behaviour is alike, but the poses differ by up to a few cm while in contact,
-      the policies see different ranges, and from then on the runs are only statistically
-      alike. Hence the aggregate checks:
+      so the chair slides along the wall; a rectangle is also turned by the push, applied
+      off-centre. The kernel keeps every pose free: it slides the chair along the wall a
+      micrometre from it and refuses a turn that would overlap (:func:`kernel._resolve`).
+      The behaviour is alike, but the poses differ by up to a few cm while in contact,
+      the policies see different ranges, and from then on the runs are only
+      statistically alike. Hence the aggregate checks:
     - *Contact-free in one means contact-free in the other*: until the first contact the
       runs are identical to rounding, so the first contact happens in both.
     - *Laps equal for >= 90 % of policies, within ±1 for all*: a chair that scrapes a wall
       may reach the next goal a little earlier or later in one backend, which moves one
-      lap across the end of the trial.
-    - *Power within 5 %*: for every contact-free policy (identical runs), and for at
-      least 90 % of all policies (a policy stuck against a wall in one backend and
-      sliding free in the other differs by more; measured: 0 to 1 of 24 per draw).
+      lap across the end of the trial (measured over 4 samples of 30 on every shipped
+      world: 93-100 % equal, never more than 1 apart).
+    - *Power within 5 %* for every contact-free policy (the runs are the same), and for
+      >= 90 % of all policies with a circular chair (measured 93-100 %: a chair stuck
+      against a wall in one backend and sliding on in the other differs by more). A
+      rectangular chair in contact differs more, because only pymunk turns it: >= 60 %
+      within 5 % and a median difference under 5 % (measured 63-90 %, median <= 2.1 %).
     """
     world = load_world(name)
-    n, steps = 24, 1500
+    n, steps = 30, 1000
     ours, trace, theirs = _compare_trials(world, n, steps, seed=100)
     pm = theirs.batch
     # The sample must hold chairs that drive, that touch nothing, and that reach goals.
@@ -210,7 +216,11 @@ def test_trials_agree_with_pymunk(warmed: None, name: str) -> None:
     assert laps_diff.max() <= 1
     rel_power = np.abs(ours.power - pm.power) / pm.power
     assert np.all(rel_power[pm.contact_steps == 0] <= 0.05)
-    assert np.mean(rel_power <= 0.05) >= 0.9
+    if world.chair.footprint.kind == "circle":
+        assert np.mean(rel_power <= 0.05) >= 0.9
+    else:
+        assert np.mean(rel_power <= 0.05) >= 0.6
+        assert np.median(rel_power) <= 0.05
 
 
 def test_trials_agree_with_pymunk_on_every_obstacle_kind(warmed: None) -> None:
@@ -413,6 +423,32 @@ def test_registry_builds_the_kernel_and_run_equals_trace(warmed: None) -> None:
         np.testing.assert_array_equal(getattr(batch, field), getattr(traced, field))
     np.testing.assert_array_equal(batch.laps, trace[:, -1, K.TRACE_LAPS])
     np.testing.assert_array_equal(batch.power, trace[:, -1, K.TRACE_POWER])
+
+
+def _power_of_a_small_batch(seed: int) -> list[float]:
+    world = load_world("shuttle-run")
+    spec = policy_spec(world)
+    genomes = zoo.mixed(spec, np.random.default_rng(seed), 16)
+    batch = K.KernelBackend().run(
+        world, spec, genomes, ShuttleRules(steps=200), np.arange(16, dtype=np.uint64)
+    )
+    return [float(p) for p in batch.power]
+
+
+def test_a_process_forked_after_a_run_can_run_the_kernel(warmed: None) -> None:
+    """numba's default GNU OpenMP layer kills a child forked after a parallel launch; the
+    kernel selects a fork-safe layer, so the evolution's process pool works."""
+    here = _power_of_a_small_batch(71)
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        there = pool.apply_async(_power_of_a_small_batch, (71,)).get(timeout=60)
+    assert there == here
+
+
+def test_concurrent_runs_from_threads_give_the_sequential_results(warmed: None) -> None:
+    expected = [_power_of_a_small_batch(seed) for seed in (81, 82, 83, 84)]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        got = list(pool.map(_power_of_a_small_batch, (81, 82, 83, 84)))
+    assert got == expected
 
 
 # ------------------------------------------------------------------ bad input

@@ -105,13 +105,12 @@ def _phases(world: World, chairs: int, steps: int) -> list[tuple[str, float]]:
         rnn = _best(lambda: kern.rnn_rollout(spec, genomes[0], obs)) / n
     finally:
         numba.set_num_threads(before)
-    rest = total - cast - overlap - rnn
     return [
         ("sense: 40 rays (slab + cull)", cast),
         ("act: RNN step (6 sigmoids)", rnn),
         ("contact test (1 per step)", overlap),
-        ("rest: ramp, move, resolve, goal, noise-free", rest),
-        ("total", total),
+        ("sum of the three, timed alone", cast + rnn + overlap),
+        ("whole trial loop (also ramp, move, resolve, goal)", total),
     ]
 
 
@@ -192,11 +191,14 @@ def main(smoke: bool = False) -> None:
     )
     phase_chairs, phase_steps = (16, 50) if smoke else (256, 1000)
     phases = _phases(world, phase_chairs, phase_steps)
-    total = phases[-1][1]
+    parts = phases[3][1]
     print_table(
-        "where a chair-step's time goes (1 thread)",
+        "where a chair-step's time goes (1 thread; share of the three phases)",
         ["phase", "ns", "share"],
-        [(name, f"{t * 1e9:.0f}", f"{100 * t / total:.0f} %") for name, t in phases],
+        [
+            (name, f"{t * 1e9:.0f}", f"{100 * t / parts:.0f} %" if k < 3 else "")
+            for k, (name, t) in enumerate(phases)
+        ],
     )
 
 

@@ -353,13 +353,15 @@ def _cast(
         py = ay + tq * ey
         if px * px + py * py > r2:
             continue
+        t_num = ax * ey - ay * ex
         for k in range(n):
-            denom = dx[k] * ey - dy[k] * ex
-            if denom != 0.0:
-                t = (ax * ey - ay * ex) / denom
-                u = (ax * dy[k] - ay * dx[k]) / denom
-                if t >= 0.0 and u >= 0.0 and u <= 1.0 and t < out[k]:
-                    out[k] = t
+            # Branch-free, so the loop vectorises: a parallel ray (denom 0) gives an
+            # infinite or NaN t and u, which fail the comparisons.
+            inv = 1.0 / (dx[k] * ey - dy[k] * ex)
+            t = t_num * inv
+            u = (ax * dy[k] - ay * dx[k]) * inv
+            hit = (t >= 0.0) & (u >= 0.0) & (u <= 1.0)
+            out[k] = min(out[k], t) if hit else out[k]
 
 
 @_jit

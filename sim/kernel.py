@@ -1192,7 +1192,9 @@ class KernelBackend:
         Columns: ``TRACE_X, TRACE_Y, TRACE_THETA`` (pose after the step),
         ``TRACE_V, TRACE_OMEGA`` (applied velocities), ``TRACE_CONTACT`` (1.0 on a
         contact step), ``TRACE_LAPS``, ``TRACE_POWER`` (accumulated), then from
-        ``TRACE_OBS`` the observation the policy saw at that step (raw metres).
+        ``TRACE_OBS`` the observation the policy saw at that step (raw metres). The
+        trace takes B · steps · (8 + segments) · 8 bytes: it is for short diagnostic
+        runs and the agreement tests, not for evolution.
         """
         b = np.asarray(genomes).shape[0] if np.ndim(genomes) == 2 else 0
         record = np.zeros((b, rules.steps, TRACE_OBS + world.laser.segments))

@@ -35,7 +35,9 @@ The model:
   motion (it slides along the wall, like a chair scraping a wall) and sinks into it by
   at most its normal speed times dt plus the slop, about 3 cm at full speed. A box
   footprint hitting a corner is also turned by the push-out. (The fast kernel instead
-  refuses the translation; the two agree only on contact-free stretches.)
+  never lets the chair enter an obstacle: it keeps the part of the move along the wall,
+  and refuses the translation in a corner; the two agree exactly only on contact-free
+  stretches.)
 - **Odometry and power.** The wheels turn at the applied speeds even against a wall, so
   the measured (v, ω) are the applied ones, each times ``1 + N(0, odometry_std)`` (two
   draws, v first, after the ray draws); :attr:`PymunkChair.odometry` dead-reckons a

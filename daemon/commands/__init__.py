@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from . import version
+from . import evolve, version
 
 Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
 #: Registration functions, in the order ``paretochair --help`` lists them.
-COMMANDS: tuple[Register, ...] = (version.register,)
+COMMANDS: tuple[Register, ...] = (version.register, evolve.register)

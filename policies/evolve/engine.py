@@ -1,0 +1,544 @@
+"""NSGA2-LS: a steady-state, elitist NSGA-II with adaptive operators and local search.
+
+The engine is ask/tell (paper §2.4, DESIGN.md §3): it breeds children (:meth:`NSGA2LS.ask`)
+and integrates their evaluated outcomes (:meth:`NSGA2LS.tell`); it never evaluates the
+problem itself, so the evaluator may be this process, a process pool or a Dask cluster
+(:mod:`~paretochair.policies.evolve.runner`).
+
+One step, for child k:
+
+1. **Breed** (``ask``): draw an operator with the adaptive probabilities
+   (:mod:`~paretochair.policies.evolve.credit`); choose its parents by binary tournament
+   (lower front first, then larger crowding distance, then a coin); a variation makes
+   the child's genome, a local search records its start, a flat-Dirichlet weight vector
+   and the first front's ideal and nadir.
+2. **Integrate** (``tell``, strictly in child order): credit the operator with
+   benefit / cost; offer the child to the external archive; then steady-state survival:
+   a child that duplicates a population member in objective space is dropped; otherwise
+   the population plus the child is sorted by constrained domination and the member of
+   the worst front with the smallest crowding distance (ties: the lowest slot, so older
+   members go first and the child last) is removed - if that is the child, nothing
+   changes, else the child takes the removed member's slot.
+
+**The look-ahead window.** With window W, child k is bred from the state reached after
+integrating children 0 .. k-W (children 0 .. W-1 from the initial population). W = 1 is
+the textbook steady-state algorithm; a larger W lets up to W children be evaluated at
+once while the outcome stays a function of the seed and W alone: breeding happens at a
+fixed point of the integration order, and integration follows child order whatever
+order the results arrive in. So W changes the algorithm (parents are at most W-1
+integrations stale), while the worker count, the batch size and the evaluator never do.
+
+**Randomness.** All of it derives from the run seed through
+``numpy.random.SeedSequence(seed, spawn_key=(run, purpose, index))``: the initial
+population, each child's breeding (operator choice, tournaments, variation, weights),
+and each child's evaluation seed. The generator state therefore reduces to the child
+counter, which the checkpoint stores; nothing depends on how many children were drawn
+before from a shared stream.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import cast
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import EvolutionError
+from .archive import Archive
+from .credit import OperatorCredit, ProbabilityMatching
+from .dominance import constrained_ranks, crowding_distance, dominates, duplicates
+from .operators import LocalSearch, Operator, Variation
+from .problem import Problem
+from .records import INITIAL, Offspring, Outcome
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+# Purposes in the seed derivation (never reorder: checkpoints and results depend on them).
+_INIT_GENOMES = 0
+_INIT_EVAL = 1
+_BREED = 2
+_EVAL = 3
+
+
+@dataclass(frozen=True)
+class EngineSettings:
+    """Settings of the NSGA2-LS loop itself (operators are passed separately)."""
+
+    population: int = 100
+    """Population size |P| (>= 2)."""
+    window: int = 16
+    """Look-ahead window W (>= 1): child k is bred after children 0..k-W are integrated."""
+    credit: ProbabilityMatching = field(default_factory=ProbabilityMatching)
+    """Adaptive operator selection settings."""
+    duplicate_tolerance: float = 1e-9
+    """Relative tolerance under which two objective vectors count as duplicates."""
+
+    def __post_init__(self) -> None:
+        if self.population < 2:
+            raise EvolutionError(f"population must be >= 2, got {self.population}")
+        if self.window < 1:
+            raise EvolutionError(f"window must be >= 1, got {self.window}")
+        if not self.duplicate_tolerance >= 0.0:
+            raise EvolutionError("duplicate_tolerance must be >= 0")
+
+
+def derived_seed(seed: int, run: int, purpose: int, index: int) -> np.random.SeedSequence:
+    """The SeedSequence of one (run, purpose, index) of a run seeded with ``seed``."""
+    if seed < 0:
+        raise EvolutionError(f"seed must be >= 0, got {seed}")
+    return np.random.SeedSequence(seed, spawn_key=(run, purpose, index))
+
+
+def derived_rng(seed: int, run: int, purpose: int, index: int) -> np.random.Generator:
+    """A fresh Generator for one (run, purpose, index)."""
+    return np.random.Generator(np.random.PCG64(derived_seed(seed, run, purpose, index)))
+
+
+def derived_uint64(seed: int, run: int, purpose: int, index: int) -> int:
+    """A uint64 seed for one (run, purpose, index), e.g. a problem evaluation seed."""
+    return int(derived_seed(seed, run, purpose, index).generate_state(1, np.uint64)[0])
+
+
+class NSGA2LS:
+    """The engine state and its two steps, ``ask`` and ``tell``."""
+
+    def __init__(
+        self,
+        problem: Problem,
+        operators: Sequence[Operator],
+        reference_point: npt.ArrayLike,
+        *,
+        settings: EngineSettings | None = None,
+        seed: int,
+        run: int = 0,
+    ) -> None:
+        """Set up an engine for ``problem`` (its bounds and objectives; it is never called).
+
+        Args:
+            problem: The problem; only its metadata is read here.
+            operators: The portfolio, e.g. :func:`~.operators.default_operators`.
+            reference_point: (M,) hypervolume reference point in minimisation form.
+            settings: Loop settings (defaults if None).
+            seed: Run seed (>= 0).
+            run: Index of this run among independent runs with the same seed.
+        """
+        self.settings = settings if settings is not None else EngineSettings()
+        self.operators = tuple(operators)
+        for op in self.operators:
+            if isinstance(op, LocalSearch):
+                if not op.supports(problem):
+                    raise EvolutionError(f"operator {op.name!r} cannot run on {problem.name!r}")
+            elif not isinstance(op, Variation):
+                raise EvolutionError(f"{op!r} is neither a variation nor a local search")
+        # isinstance on a runtime-checkable Protocol is slow; decide once.
+        self._is_search = tuple(isinstance(op, LocalSearch) for op in self.operators)
+        names = [op.name for op in self.operators]
+        if len(set(names)) != len(names):
+            raise EvolutionError(f"operator names must be unique, got {names}")
+        self.lower = np.asarray(problem.lower, dtype=np.float64).copy()
+        self.upper = np.asarray(problem.upper, dtype=np.float64).copy()
+        if self.lower.shape != self.upper.shape or self.lower.ndim != 1:
+            raise EvolutionError(f"problem {problem.name!r}: bounds must be two (n,) arrays")
+        if not (np.all(np.isfinite(self.lower)) and np.all(np.isfinite(self.upper))):
+            raise EvolutionError(f"problem {problem.name!r}: genome bounds must be finite")
+        if np.any(self.lower > self.upper):
+            raise EvolutionError(f"problem {problem.name!r}: a lower bound exceeds its upper")
+        self.signs = np.array([o.sign for o in problem.objectives])
+        self.n_var = self.lower.shape[0]
+        self.n_obj = self.signs.shape[0]
+        self.n_con = len(problem.constraints)
+        self.reference_point = np.asarray(reference_point, dtype=np.float64).copy()
+        if self.reference_point.shape != (self.n_obj,):
+            raise EvolutionError(
+                f"reference point must have {self.n_obj} coordinates, "
+                f"got shape {self.reference_point.shape}"
+            )
+        self.seed = int(seed)
+        self.run = int(run)
+        derived_seed(self.seed, self.run, 0, 0)  # validates the seed
+        self.credit = OperatorCredit(self.settings.credit, len(self.operators))
+        self.archive = Archive(
+            self.n_var, self.n_obj, self.n_con, self.settings.duplicate_tolerance
+        )
+        p = self.settings.population
+        self._x = np.zeros((p, self.n_var))
+        self._f = np.zeros((p, self.n_obj))
+        self._v = np.zeros((p, self.n_con))
+        self._cv = np.zeros(p)
+        self._ranks = np.zeros(p, dtype=np.int64)
+        self._crowding = np.zeros(p)
+        self.initialised = False
+        self.bred = 0
+        self.integrated = 0
+        self.evaluations = 0
+        self.best_hypervolume = 0.0
+        self.stagnant = 0
+        self._in_flight: list[Offspring] = []
+
+    # ------------------------------------------------------------------ initialisation
+
+    def initial_offspring(self, genomes: FloatArray | None = None) -> list[Offspring]:
+        """The initial population to evaluate: ``genomes`` (clipped), then uniform ones.
+
+        With more than |P| given genomes all are evaluated and the best |P| kept (NSGA-II
+        truncation by front and crowding distance).
+        """
+        p = self.settings.population
+        given = np.zeros((0, self.n_var))
+        if genomes is not None:
+            given = np.asarray(genomes, dtype=np.float64)
+            if given.ndim != 2 or given.shape[1] != self.n_var:
+                raise EvolutionError(
+                    f"initial genomes must have {self.n_var} columns, got shape {given.shape}"
+                )
+            given = np.clip(given, self.lower, self.upper)
+        fill = max(0, p - given.shape[0])
+        rng = derived_rng(self.seed, self.run, _INIT_GENOMES, 0)
+        uniform = rng.uniform(self.lower, self.upper, size=(fill, self.n_var))
+        start = np.vstack([given, uniform])
+        return [
+            Offspring(
+                index=i,
+                operator=INITIAL,
+                genome=start[i],
+                seed=derived_uint64(self.seed, self.run, _INIT_EVAL, i),
+                parent_objectives=np.zeros((0, self.n_obj)),
+                parent_violations=np.zeros((0, self.n_con)),
+                weights=np.zeros(self.n_obj),
+                ideal=np.zeros(self.n_obj),
+                nadir=np.zeros(self.n_obj),
+            )
+            for i in range(start.shape[0])
+        ]
+
+    def tell_initial(self, offspring: Sequence[Offspring], outcomes: Sequence[Outcome]) -> None:
+        """Form the initial population and archive from the evaluated initial members."""
+        if self.initialised:
+            raise EvolutionError("the initial population was already told")
+        if len(offspring) != len(outcomes) or len(outcomes) < self.settings.population:
+            raise EvolutionError(
+                f"the initial population needs {self.settings.population} outcomes, "
+                f"got {len(outcomes)}"
+            )
+        x = np.stack([o.genome for o in outcomes])
+        f = np.stack([self._min_form(o) for o in outcomes])
+        v = np.stack([self._violations(o) for o in outcomes])
+        cv = v.sum(axis=1)
+        for i in range(x.shape[0]):
+            self.archive.add(x[i], f[i], v[i])
+        keep = _truncate(f, cv, self.settings.population)
+        self._x, self._f, self._v, self._cv = x[keep], f[keep], v[keep], cv[keep]
+        self._resort()
+        self.evaluations += sum(o.cost for o in outcomes)
+        self.best_hypervolume = self.hypervolume
+        self.initialised = True
+
+    # ------------------------------------------------------------------ ask / tell
+
+    def can_ask(self) -> bool:
+        """True when the window allows breeding the next child now."""
+        return self.initialised and self.bred < self.integrated + self.settings.window
+
+    def ask(self) -> Offspring:
+        """Breed child ``bred`` from the current state."""
+        if not self.can_ask():
+            raise EvolutionError(
+                "ask() outside the window: integrate earlier children first"
+                if self.initialised
+                else "ask() before the initial population was told"
+            )
+        k = self.bred
+        rng = derived_rng(self.seed, self.run, _BREED, k)
+        op_index = int(rng.choice(len(self.operators), p=self.credit.probabilities()))
+        op = self.operators[op_index]
+        weights = np.zeros(self.n_obj)
+        ideal = np.zeros(self.n_obj)
+        nadir = np.zeros(self.n_obj)
+        if self._is_search[op_index]:
+            parents = [self._tournament(rng)]
+            genome = self._x[parents[0]].copy()
+            weights = rng.dirichlet(np.ones(self.n_obj))
+            ideal, nadir = self._ideal_nadir()
+        else:
+            variation = cast(Variation, op)  # checked in __init__
+            parents = [self._tournament(rng) for _ in range(variation.n_parents)]
+            genome = np.asarray(variation.vary(self._x[parents], self.lower, self.upper, rng))
+            if genome.shape != (self.n_var,):
+                raise EvolutionError(f"operator {variation.name!r} returned shape {genome.shape}")
+        offspring = Offspring(
+            index=k,
+            operator=op_index,
+            genome=genome,
+            seed=derived_uint64(self.seed, self.run, _EVAL, k),
+            parent_objectives=self._f[parents].copy(),
+            parent_violations=self._v[parents].copy(),
+            weights=weights,
+            ideal=ideal,
+            nadir=nadir,
+        )
+        self.bred += 1
+        self._in_flight.append(offspring)
+        return offspring
+
+    def tell(self, offspring: Offspring, outcome: Outcome) -> None:
+        """Integrate the outcome of the oldest child in flight."""
+        if not self._in_flight or self._in_flight[0].index != offspring.index:
+            expected = self._in_flight[0].index if self._in_flight else None
+            raise EvolutionError(
+                f"tell() out of order: got child {offspring.index}, expected {expected}"
+            )
+        self._in_flight.pop(0)
+        f = self._min_form(outcome)
+        v = self._violations(outcome)
+        cv = float(v.sum())
+        benefit = self._benefit(f, cv, offspring)
+        self.credit.update(offspring.operator, benefit, outcome.cost)
+        self.evaluations += outcome.cost
+        self.archive.add(outcome.genome, f, v)
+        self._survive(outcome.genome, f, v)
+        self.integrated += 1
+        hv = self.hypervolume
+        if hv > self.best_hypervolume:
+            self.best_hypervolume = hv
+            self.stagnant = 0
+        else:
+            self.stagnant += 1
+
+    # ------------------------------------------------------------------ views
+
+    @property
+    def in_flight(self) -> list[Offspring]:
+        """Children bred but not yet integrated, oldest first."""
+        return list(self._in_flight)
+
+    @property
+    def hypervolume(self) -> float:
+        """Hypervolume of the archive against the reference point."""
+        return self.archive.hypervolume(self.reference_point)
+
+    @property
+    def shares(self) -> FloatArray:
+        """(K,) current selection probabilities of the operators."""
+        return self.credit.probabilities()
+
+    @property
+    def operator_names(self) -> tuple[str, ...]:
+        """Operator names, in portfolio order."""
+        return tuple(op.name for op in self.operators)
+
+    @property
+    def population(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Copies of the population's genomes, min-form objectives and total violations."""
+        return self._x.copy(), self._f.copy(), self._cv.copy()
+
+    # ------------------------------------------------------------------ checkpoint
+
+    def snapshot(self) -> dict[str, npt.NDArray[np.generic]]:
+        """Everything needed to continue exactly, as named arrays (no pickle)."""
+        state: dict[str, npt.NDArray[np.generic]] = {
+            "counters": np.array(
+                [
+                    int(self.initialised),
+                    self.bred,
+                    self.integrated,
+                    self.evaluations,
+                    self.stagnant,
+                ],
+                dtype=np.int64,
+            ),
+            "best_hypervolume": np.array([self.best_hypervolume]),
+            "pop_x": self._x,
+            "pop_f": self._f,
+            "pop_v": self._v,
+            "archive_x": self.archive.genomes,
+            "archive_f": self.archive.objectives,
+            "archive_v": self.archive.violations,
+            "credit_quality": self.credit.quality,
+            "credit_uses": self.credit.uses,
+            "credit_cost": self.credit.cost,
+            "credit_benefit": self.credit.benefit,
+        }
+        state.update(_pack_offspring(self._in_flight, self.n_var, self.n_obj, self.n_con))
+        return state
+
+    def restore(self, state: dict[str, npt.NDArray[np.generic]]) -> None:
+        """Continue from a :meth:`snapshot` of an engine built with the same arguments."""
+        try:
+            counters = np.asarray(state["counters"], dtype=np.int64)
+            initialised, bred, integrated, evaluations, stagnant = (int(c) for c in counters)
+            pop_x = np.asarray(state["pop_x"], dtype=np.float64)
+            pop_f = np.asarray(state["pop_f"], dtype=np.float64)
+            pop_v = np.asarray(state["pop_v"], dtype=np.float64)
+            archive = Archive.from_arrays(
+                np.asarray(state["archive_x"], dtype=np.float64),
+                np.asarray(state["archive_f"], dtype=np.float64),
+                np.asarray(state["archive_v"], dtype=np.float64),
+                self.settings.duplicate_tolerance,
+            )
+            credit = [
+                np.asarray(state[k])
+                for k in ("credit_quality", "credit_uses", "credit_cost", "credit_benefit")
+            ]
+            in_flight = _unpack_offspring(state)
+            best = float(np.asarray(state["best_hypervolume"])[0])
+        except (KeyError, ValueError, TypeError, IndexError) as err:
+            raise EvolutionError(f"checkpoint state is incomplete or malformed: {err}") from err
+        p = self.settings.population
+        if (
+            pop_x.shape != (p, self.n_var)
+            or pop_f.shape != (p, self.n_obj)
+            or pop_v.shape != (p, self.n_con)
+        ):
+            raise EvolutionError(
+                f"checkpoint population has shape {pop_x.shape}; this run needs "
+                f"({p}, {self.n_var}) genomes with {self.n_obj} objectives"
+            )
+        if archive.genomes.shape[1:] != (self.n_var,) or archive.violations.shape[1] != self.n_con:
+            raise EvolutionError("checkpoint archive does not fit this problem")
+        if len(in_flight) != bred - integrated or any(
+            o.index != integrated + i for i, o in enumerate(in_flight)
+        ):
+            raise EvolutionError("checkpoint's in-flight children do not match its counters")
+        self.credit.restore(*credit)
+        self._x, self._f, self._v, self._cv = pop_x, pop_f, pop_v, pop_v.sum(axis=1)
+        self.archive = archive
+        self.initialised = bool(initialised)
+        self.bred, self.integrated, self.evaluations = bred, integrated, evaluations
+        self.stagnant = stagnant
+        self.best_hypervolume = best
+        self._in_flight = in_flight
+        self._resort()
+
+    # ------------------------------------------------------------------ internals
+
+    def _min_form(self, outcome: Outcome) -> FloatArray:
+        values = np.asarray(outcome.values, dtype=np.float64)
+        if values.shape != (self.n_obj,) or not np.all(np.isfinite(values)):
+            raise EvolutionError(f"an outcome has values {values!r}; expected {self.n_obj} finite")
+        if outcome.genome.shape != (self.n_var,):
+            raise EvolutionError(f"an outcome has genome shape {outcome.genome.shape}")
+        return np.asarray(values * self.signs)
+
+    def _violations(self, outcome: Outcome) -> FloatArray:
+        v = np.asarray(outcome.violations, dtype=np.float64)
+        if v.shape != (self.n_con,) or np.any(v < 0) or not np.all(np.isfinite(v)):
+            raise EvolutionError(
+                f"an outcome has violations {v!r}; expected {self.n_con} finite values >= 0"
+            )
+        return v
+
+    def _tournament(self, rng: np.random.Generator) -> int:
+        i, j = (int(a) for a in rng.integers(self.settings.population, size=2))
+        if self._ranks[i] != self._ranks[j]:
+            return i if self._ranks[i] < self._ranks[j] else j
+        if self._crowding[i] != self._crowding[j]:
+            return i if self._crowding[i] > self._crowding[j] else j
+        return i if rng.random() < 0.5 else j
+
+    def _ideal_nadir(self) -> tuple[FloatArray, FloatArray]:
+        front = self._f[self._ranks == 0]
+        return front.min(axis=0), front.max(axis=0)
+
+    def _benefit(self, f: FloatArray, cv: float, offspring: Offspring) -> float:
+        p = self.settings.population
+        child = float(np.count_nonzero(dominates(f, cv, self._f, self._cv))) / p
+        parent_cv = offspring.parent_violation
+        best_parent = max(
+            (
+                float(np.count_nonzero(dominates(pf, float(pcv), self._f, self._cv))) / p
+                for pf, pcv in zip(offspring.parent_objectives, parent_cv, strict=True)
+            ),
+            default=0.0,
+        )
+        return max(0.0, child - best_parent)
+
+    def _survive(self, x: FloatArray, f: FloatArray, v: FloatArray) -> None:
+        cv = float(v.sum())
+        if np.any(duplicates(f, cv, self._f, self._cv, self.settings.duplicate_tolerance)):
+            return
+        all_f = np.vstack([self._f, f[None, :]])
+        all_cv = np.append(self._cv, cv)
+        ranks = constrained_ranks(all_f, all_cv)
+        worst = np.flatnonzero(ranks == ranks.max())
+        if worst.shape[0] == 1:
+            drop = int(worst[0])
+        else:
+            crowd = crowding_distance(all_f[worst], np.zeros(worst.shape[0], dtype=np.int64))
+            drop = int(worst[int(np.argmin(crowd))])
+        p = self.settings.population
+        if drop == p:
+            return
+        self._x[drop] = x
+        self._f[drop] = f
+        self._v[drop] = v
+        self._cv[drop] = cv
+        # Removing a member of the worst front changes no other member's front.
+        new_ranks = ranks[:p].copy()
+        new_ranks[drop] = ranks[p]
+        self._ranks = new_ranks
+        self._crowding = crowding_distance(self._f, self._ranks)
+
+    def _resort(self) -> None:
+        self._ranks = constrained_ranks(self._f, self._cv)
+        self._crowding = crowding_distance(self._f, self._ranks)
+
+
+def _truncate(f: FloatArray, cv: FloatArray, size: int) -> IntArray:
+    """Indices of the best ``size`` points: whole fronts, then the most spread of the last."""
+    if f.shape[0] <= size:
+        return np.arange(f.shape[0], dtype=np.int64)
+    ranks = constrained_ranks(f, cv)
+    crowd = crowding_distance(f, ranks)
+    order = np.lexsort((np.arange(f.shape[0]), -crowd, ranks))
+    return np.sort(order[:size]).astype(np.int64)
+
+
+def _pack_offspring(
+    offspring: Sequence[Offspring], n_var: int, n_obj: int, n_con: int
+) -> dict[str, npt.NDArray[np.generic]]:
+    k = len(offspring)
+    max_p = max((o.parent_objectives.shape[0] for o in offspring), default=0)
+    parents_f = np.zeros((k, max_p, n_obj))
+    parents_v = np.zeros((k, max_p, n_con))
+    n_parents = np.zeros(k, dtype=np.int64)
+    for i, o in enumerate(offspring):
+        q = o.parent_objectives.shape[0]
+        n_parents[i] = q
+        parents_f[i, :q] = o.parent_objectives
+        parents_v[i, :q] = o.parent_violations
+    return {
+        "flight_index": np.array([o.index for o in offspring], dtype=np.int64),
+        "flight_operator": np.array([o.operator for o in offspring], dtype=np.int64),
+        "flight_seed": np.array([o.seed for o in offspring], dtype=np.uint64),
+        "flight_genome": np.array([o.genome for o in offspring]).reshape(k, n_var),
+        "flight_n_parents": n_parents,
+        "flight_parent_f": parents_f,
+        "flight_parent_v": parents_v,
+        "flight_weights": np.array([o.weights for o in offspring]).reshape(k, n_obj),
+        "flight_ideal": np.array([o.ideal for o in offspring]).reshape(k, n_obj),
+        "flight_nadir": np.array([o.nadir for o in offspring]).reshape(k, n_obj),
+    }
+
+
+def _unpack_offspring(state: dict[str, npt.NDArray[np.generic]]) -> list[Offspring]:
+    index = np.asarray(state["flight_index"], dtype=np.int64)
+    out: list[Offspring] = []
+    for i in range(index.shape[0]):
+        q = int(np.asarray(state["flight_n_parents"])[i])
+        out.append(
+            Offspring(
+                index=int(index[i]),
+                operator=int(np.asarray(state["flight_operator"])[i]),
+                genome=np.asarray(state["flight_genome"], dtype=np.float64)[i].copy(),
+                seed=int(np.asarray(state["flight_seed"], dtype=np.uint64)[i]),
+                parent_objectives=np.asarray(state["flight_parent_f"], dtype=np.float64)[i, :q],
+                parent_violations=np.asarray(state["flight_parent_v"], dtype=np.float64)[i, :q],
+                weights=np.asarray(state["flight_weights"], dtype=np.float64)[i].copy(),
+                ideal=np.asarray(state["flight_ideal"], dtype=np.float64)[i].copy(),
+                nadir=np.asarray(state["flight_nadir"], dtype=np.float64)[i].copy(),
+            )
+        )
+    return out

@@ -1,0 +1,282 @@
+"""Turning an evolution result into files: the Pareto set, and a plain export.
+
+The Pareto set records each archive member's objective *means and spreads over several
+evaluation seeds* (``reevaluations``, seeds derived from the run seed), not the single
+evaluation it was selected on: a noisy problem flatters the lucky ones. A problem that
+declares ``deterministic = True`` (the MR-POMDP problems with exact values, the
+benchmarks) is evaluated once, and its spread is 0. The re-evaluated members are filtered
+again by constrained domination on their means (for a deterministic problem this changes
+nothing). Constraint violations are averaged too; since violations are >= 0, a policy
+that violated a constraint on any seed keeps a violation > 0, and the selector drops it.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import hashlib
+import io
+import json
+import subprocess
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import EvolutionError
+from ..paretoset import ParetoSet, Provenance
+from .checkpoint import write_atomic
+from .config import RunConfig
+from .dominance import unique_nondominated
+from .engine import derived_uint64
+from .executors import Executor
+from .problem import Problem
+from .records import INITIAL, Offspring
+from .runner import EvolutionResult
+
+FloatArray = npt.NDArray[np.float64]
+
+# Purpose of re-evaluation seeds in the seed derivation (the engine uses 0-3 per run;
+# re-evaluation is not part of any run, so it uses the run slot 2**31 - 1).
+_REEVAL_RUN = 2**31 - 1
+
+
+def is_deterministic(problem: Problem) -> bool:
+    """Whether the problem declares that its evaluations ignore their seeds."""
+    return bool(getattr(problem, "deterministic", False))
+
+
+def reevaluate(
+    problem: Problem,
+    genomes: FloatArray,
+    executor: Executor,
+    *,
+    seeds: int,
+    seed: int,
+    batch: int = 64,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Means and standard deviations of the objectives, and mean violations, of genomes.
+
+    Args:
+        problem: The problem (its workers hold it through ``executor``).
+        genomes: (A, n) genomes.
+        executor: Where to evaluate.
+        seeds: Evaluation seeds per genome (1 for a deterministic problem, whatever given).
+        seed: Run seed the evaluation seeds derive from.
+        batch: Genomes per task.
+
+    Returns:
+        (A, M) means, (A, M) standard deviations (population, ddof 0), (A, C) mean
+        violations.
+    """
+    count = 1 if is_deterministic(problem) else seeds
+    a = genomes.shape[0]
+    offspring = [
+        Offspring(
+            index=i * count + s,
+            operator=INITIAL,
+            genome=genomes[i],
+            seed=derived_uint64(seed, _REEVAL_RUN, 0, i * count + s),
+            parent_objectives=np.zeros((0, len(problem.objectives))),
+            parent_violations=np.zeros((0, len(problem.constraints))),
+            weights=np.zeros(len(problem.objectives)),
+            ideal=np.zeros(len(problem.objectives)),
+            nadir=np.zeros(len(problem.objectives)),
+        )
+        for i in range(a)
+        for s in range(count)
+    ]
+    handles = [executor.submit(offspring[i : i + batch]) for i in range(0, len(offspring), batch)]
+    outcomes = [o for handle in handles for o in handle.result()]
+    values = np.array([o.values for o in outcomes]).reshape(a, count, len(problem.objectives))
+    violations = np.array([o.violations for o in outcomes]).reshape(
+        a, count, len(problem.constraints)
+    )
+    return values.mean(axis=1), values.std(axis=1), violations.mean(axis=1)
+
+
+def code_version() -> str:
+    """paretochair's version, plus the git commit (and ``-dirty``) when run from a checkout."""
+    try:
+        version = metadata.version("paretochair")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return version
+    return f"{version}+g{commit[:12]}{'-dirty' if dirty else ''}" if commit else version
+
+
+def build_pareto_set(
+    problem: Problem,
+    result: EvolutionResult,
+    config: RunConfig,
+    executor: Executor,
+) -> ParetoSet:
+    """The Pareto set of a result, re-evaluated, with provenance filled in.
+
+    Raises:
+        EvolutionError: if the problem's genomes are not policies (benchmarks) or the
+            archive holds no solution.
+    """
+    description = problem.describe()
+    if result.genomes.shape[0] == 0:
+        raise EvolutionError("the archive is empty: nothing to write")
+    means, spreads, violations = reevaluate(
+        problem,
+        result.genomes,
+        executor,
+        seeds=config.reevaluations,
+        seed=int(config.seed or 0),
+    )
+    signs = np.array([o.sign for o in problem.objectives])
+    keep = unique_nondominated(means * signs, violations.sum(axis=1), config.duplicate_tolerance)
+    provenance = Provenance(
+        problem=problem.name,
+        seed=config.seed,
+        evaluations=result.evaluations,
+        code_version=code_version(),
+        created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        world_sha256=description.source_sha256,
+        config=provenance_config(problem, result, config),
+    )
+    return ParetoSet(
+        objectives=tuple(problem.objectives),
+        spec=description.spec,
+        params=result.genomes[keep],
+        values=means[keep],
+        spread=spreads[keep],
+        constraints=tuple(problem.constraints),
+        violations=violations[keep],
+        control_period=description.control_period,
+        limits=description.limits,
+        provenance=provenance,
+    )
+
+
+def provenance_config(
+    problem: Problem, result: EvolutionResult, config: RunConfig
+) -> dict[str, Any]:
+    """What the set's provenance records besides its fixed fields (JSON-compatible)."""
+    try:
+        details = dict(problem.describe().details)
+    except EvolutionError:
+        details = {}
+    return {
+        "run": config.to_dict(),
+        "problem": details,
+        "deterministic": is_deterministic(problem),
+        "reevaluations": 1 if is_deterministic(problem) else config.reevaluations,
+        "reference_point": [float(v) for v in result.reference_point],
+        "hypervolume": float(result.hypervolume),
+        "runs": [
+            {
+                "run": r.run,
+                "children": r.children,
+                "evaluations": r.evaluations,
+                "hypervolume": r.hypervolume,
+                "stop": r.reason,
+                "operators": {
+                    name: {"share": share, "uses": use, "cost": cost}
+                    for name, share, use, cost in zip(
+                        r.operators, r.shares, r.uses, r.costs, strict=True
+                    )
+                },
+            }
+            for r in result.runs
+        ],
+    }
+
+
+def export_archive(directory: str | Path, problem: Problem, result: EvolutionResult) -> list[Path]:
+    """Write the merged archive as CSV (``X.csv``, ``F.csv``, ``G.csv``) and ``archive.npz``.
+
+    ``X`` holds genomes (columns ``x0..``), ``F`` objective values in natural senses (one
+    column per objective name), ``G`` constraint violations (one column per constraint
+    name; only a header when there are none), all as evaluated during evolution (not
+    re-evaluated). The npz holds the same arrays as ``X``, ``F`` and ``G`` plus
+    ``objectives``, ``senses``, ``constraints`` and ``reference_point``. Each file is
+    written atomically.
+    """
+    out = Path(directory)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise EvolutionError(f"{out}: cannot create the export directory: {err}") from err
+    names = [o.name for o in problem.objectives]
+    constraint_names = [c.name for c in problem.constraints]
+    files = {
+        "X.csv": _csv([f"x{i}" for i in range(result.genomes.shape[1])], result.genomes),
+        "F.csv": _csv(names, result.values),
+        "G.csv": _csv(constraint_names, result.violations),
+    }
+    written: list[Path] = []
+    for name, text in files.items():
+        write_atomic(out / name, text.encode("utf-8"))
+        written.append(out / name)
+    buffer = io.BytesIO()
+    np.savez(
+        buffer,
+        allow_pickle=False,
+        X=result.genomes,
+        F=result.values,
+        G=result.violations,
+        objectives=np.array(names, dtype=np.str_),
+        senses=np.array([o.sense for o in problem.objectives], dtype=np.str_),
+        constraints=np.array(constraint_names, dtype=np.str_),
+        reference_point=result.reference_point,
+    )
+    write_atomic(out / "archive.npz", buffer.getvalue())
+    written.append(out / "archive.npz")
+    return written
+
+
+def _csv(header: list[str], rows: FloatArray) -> str:
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow([repr(float(v)) for v in row])
+    return text.getvalue()
+
+
+def sha256_file(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as err:
+        raise EvolutionError(f"{path}: cannot read: {err}") from err
+    return digest.hexdigest()
+
+
+def summary_json(result: EvolutionResult) -> str:
+    """A one-object JSON summary of a result (for logs and the command line)."""
+    return json.dumps(
+        {
+            "problem": result.problem,
+            "archive": int(result.genomes.shape[0]),
+            "hypervolume": result.hypervolume,
+            "evaluations": result.evaluations,
+            "runs": [{"run": r.run, "stop": r.reason, "children": r.children} for r in result.runs],
+        }
+    )

@@ -4,16 +4,62 @@
 layer are registered here, each with a factory that imports its module only when the
 problem is chosen, and with its fixed hypervolume reference point (minimisation form):
 
+- ``anthrax`` and ``tiger`` (stochastic FSCs on an MR-POMDP; ``--model`` replaces the
+  shipped model, ``--nodes`` sets the FSC size, default 2): the nadir of the
+  constant-action policies (the deterministic one-node FSCs: always wait, always
+  declare, ...), evaluated exactly, pushed out by 10 % of their range on each objective
+  (by 1 where the range is 0). It depends on the model only, not on the FSC size, so
+  fronts of different sizes compare on one scale. On the shipped models the constant
+  policies are the extremes of the front (always declaring has the most false alarms,
+  never declaring the most deaths, always studying the most hours; listening forever
+  finds no treasure, always opening a door hurts most), so every Pareto-optimal policy
+  counts;
 - ``zdt1``: (1.1, 1.1), the usual choice just beyond the front's nadir (1, 1);
 - ``dtlz2``: (1.1, 1.1, 1.1), likewise for the unit sphere's octant.
+
+All four are deterministic (exact values), so their final sets are evaluated once.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+import numpy.typing as npt
 
 from ..policies.evolve.problem import Problem
 from ..policies.evolve.registry import ProblemEntry, ProblemOptions, ProblemRegistry
+
+#: FSC size when ``--nodes`` is not given.
+DEFAULT_FSC_NODES = 2
+#: How far beyond the constant policies' nadir the FSC reference point lies (share of range).
+REFERENCE_MARGIN = 0.1
+
+
+def _fsc(model_name: str) -> Callable[[ProblemOptions], Problem]:
+    def build(options: ProblemOptions) -> Problem:
+        from ..policies.evolve.fsc_problem import FSCProblem  # noqa: PLC0415 - when chosen
+        from ..policies.mrpomdp import load_model  # noqa: PLC0415
+
+        model = load_model(options.model if options.model is not None else model_name)
+        nodes = options.nodes if options.nodes is not None else DEFAULT_FSC_NODES
+        return FSCProblem(model, nodes)
+
+    return build
+
+
+def fsc_reference_point(problem: Problem) -> npt.NDArray[np.float64]:
+    """The FSC problems' reference point (module docstring), minimisation form."""
+    from ..policies.evolve.fsc_problem import FSCProblem  # noqa: PLC0415 - when chosen
+    from ..policies.fsc_deterministic import deterministic_values  # noqa: PLC0415
+
+    if not isinstance(problem, FSCProblem):
+        raise TypeError(f"{problem.name!r} is not an FSC problem")
+    signs = np.array([o.sign for o in problem.objectives])
+    constant = deterministic_values(problem.model, 1) * signs
+    nadir, ideal = constant.max(axis=0), constant.min(axis=0)
+    span = nadir - ideal
+    return np.asarray(nadir + np.where(span > 0, REFERENCE_MARGIN * span, 1.0))
 
 
 def _zdt1(options: ProblemOptions) -> Problem:
@@ -31,12 +77,27 @@ def _dtlz2(options: ProblemOptions) -> Problem:
 def default_registry() -> ProblemRegistry:
     """Every problem shipped with paretochair."""
     registry = ProblemRegistry()
+    for name, summary in (
+        ("anthrax", "anthrax response MR-POMDP (paper §3), stochastic FSCs"),
+        ("tiger", "two-objective tiger MR-POMDP, stochastic FSCs"),
+    ):
+        registry.register(
+            ProblemEntry(
+                name=name,
+                summary=summary,
+                build=_fsc(name),
+                reference_point=fsc_reference_point,
+                options=frozenset({"model", "nodes"}),
+                deterministic=True,
+            )
+        )
     registry.register(
         ProblemEntry(
             name="zdt1",
             summary="ZDT1 benchmark (30 variables, 2 objectives)",
             build=_zdt1,
             reference_point=lambda problem: np.full(2, 1.1),
+            deterministic=True,
         )
     )
     registry.register(
@@ -45,6 +106,7 @@ def default_registry() -> ProblemRegistry:
             summary="DTLZ2 benchmark (12 variables, 3 objectives)",
             build=_dtlz2,
             reference_point=lambda problem: np.full(3, 1.1),
+            deterministic=True,
         )
     )
     return registry

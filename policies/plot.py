@@ -1,4 +1,5 @@
-"""Pictures of a Pareto set: the front as a scatter, like the paper's Fig. 3 and 7.
+"""Pictures of a Pareto set (the front as a scatter, like the paper's Fig. 3 and 7) and of
+an evolution history (hypervolume and operator shares over evaluations).
 
 matplotlib is imported inside the functions (it is heavy and only the CLI draws), and
 only its object-oriented API with the Agg canvas is used: no pyplot, no global state,
@@ -14,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .errors import PolicyError, SelectionError
+from .evolve.history import History
 from .objectives import Objective
 from .paretoset import ParetoSet
 from .selector import (
@@ -277,3 +279,69 @@ def _label(objective: Objective) -> str:
     unit = f" [{objective.unit}]" if objective.unit else ""
     better = "higher" if objective.sense == "max" else "lower"
     return f"{objective.name}{unit} ({better} is better)"
+
+
+def plot_history(
+    history: History,
+    out: str | os.PathLike[str],
+    *,
+    title: str | None = None,
+    dpi: int = 120,
+) -> None:
+    """Draw an evolution history: hypervolume (top) and operator shares (bottom).
+
+    Both panels are over evaluation units; each run of the file is one line (the runs'
+    lines share a colour per operator in the bottom panel).
+
+    Args:
+        history: a history read with
+            :func:`~paretochair.policies.evolve.history.read_history`.
+        out: PNG path.
+        title: figure title (default: problem name and run count).
+        dpi: resolution.
+
+    Raises:
+        PolicyError: the history has no rows, or the PNG cannot be written.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415 (lazy: heavy, CLI-only)
+    from matplotlib.figure import Figure  # noqa: PLC0415 (lazy: heavy, CLI-only)
+
+    rows = history.as_array()
+    if rows.shape[0] == 0:
+        raise PolicyError("the history has no rows to draw")
+    runs = sorted({int(r) for r in rows[:, 0]})
+    fig = Figure(figsize=(7.5, 6.0), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_hv, ax_share = fig.subplots(2, 1, sharex=True)
+    colours = [f"C{i}" for i in range(10)]
+    share_columns = range(len(history.columns) - len(history.operators), len(history.columns))
+    for j, run in enumerate(runs):
+        mine = rows[rows[:, 0] == run]
+        ax_hv.plot(mine[:, 2], mine[:, 4], color=colours[j % 10], lw=1.2, label=f"run {run}")
+        for k, column in enumerate(share_columns):
+            ax_share.plot(
+                mine[:, 2],
+                mine[:, column],
+                color=colours[k % 10],
+                lw=1.0,
+                alpha=1.0 if len(runs) == 1 else 0.6,
+                label=history.operators[k] if j == 0 else None,
+            )
+    ref = ", ".join(f"{v:.4g}" for v in history.reference_point)
+    ax_hv.set_ylabel(f"hypervolume (ref. {ref})")
+    ax_share.set_ylabel("operator share")
+    ax_share.set_xlabel("evaluations")
+    ax_share.set_ylim(0.0, 1.0)
+    for ax in (ax_hv, ax_share):
+        ax.grid(True, lw=0.4, alpha=0.5)
+    if len(runs) > 1:
+        ax_hv.legend(fontsize=8, loc="lower right")
+    ax_share.legend(fontsize=8, loc="best")
+    ax_hv.set_title(
+        title or f"{history.problem or 'evolution'}: {len(runs)} run{'s' * (len(runs) > 1)}",
+        fontsize=10,
+    )
+    try:
+        fig.savefig(os.fspath(out), format="png")
+    except OSError as err:
+        raise PolicyError(f"{os.fspath(out)}: cannot write the plot: {err.strerror}") from err

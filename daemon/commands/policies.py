@@ -9,11 +9,13 @@ from __future__ import annotations
 import argparse
 from importlib import metadata
 
+from ...policies.evolve.history import read_history
 from ...policies.merge import NamedSet, merge_sets
 from ...policies.paretoset import ParetoSet
 from ...policies.rnn import RNNSpec
 from ...policies.selector import SELECTORS, get_selector, parse_preference
 from ...policies.setfile import SetFile, load_key, load_set_file, write_set
+from ..errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -36,8 +38,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     select.set_defaults(handler=run_select)
 
-    plot = actions.add_parser("plot", help="draw the front as a PNG")
-    _file_args(plot)
+    plot = actions.add_parser(
+        "plot", help="draw the front (FILE) or an evolution history (--history) as a PNG"
+    )
+    plot.add_argument("file", nargs="?", metavar="FILE", help="Pareto set file")
+    plot.add_argument("--key", metavar="KEYFILE", help="verify the file's signature with this key")
+    plot.add_argument(
+        "--history", metavar="HISTORY", help="draw this evolution history instead of a set"
+    )
     plot.add_argument("-o", "--output", required=True, metavar="OUT.png", help="PNG to write")
     plot.add_argument("--x", metavar="NAME", help="objective on the x axis (default: first)")
     plot.add_argument("--y", metavar="NAME", help="objective on the y axis (default: second)")
@@ -108,9 +116,17 @@ def run_select(args: argparse.Namespace) -> int:
 
 
 def run_plot(args: argparse.Namespace) -> int:
-    """Draw the front to a PNG."""
-    from ...policies.plot import plot_front  # noqa: PLC0415 (keeps matplotlib out of the CLI start)
+    """Draw the front, or an evolution history, to a PNG."""
+    from ...policies.plot import plot_front, plot_history  # noqa: PLC0415 (keeps matplotlib out of the CLI start)
 
+    if (args.file is None) == (args.history is None):
+        raise ConfigError("policies plot: give either a set FILE or --history HISTORY")
+    if args.history is not None:
+        if args.x or args.y or args.size or args.pref or args.key:
+            raise ConfigError("policies plot --history takes no --x/--y/--size/--pref/--key")
+        plot_history(read_history(args.history), args.output)
+        print(f"wrote {args.output}")
+        return 0
     pset = _load(args).pset
     preference = parse_preference(args.pref) if args.pref else None
     plot_front(pset, args.output, x=args.x, y=args.y, size=args.size, preference=preference)

@@ -53,6 +53,8 @@ def _write_atomic(path: Path, data: bytes) -> None:
     directory = path.parent
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     try:
+        # mkstemp creates the file 0600; give it the mode a plain open() would.
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()
@@ -67,6 +69,13 @@ def _write_atomic(path: Path, data: bytes) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def _umask() -> int:
+    # Python 3.11 has no os.getumask(); setting and restoring it is the portable read.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def encode(arrays: Arrays, meta: dict[str, Any]) -> bytes:

@@ -174,7 +174,6 @@ class NSGA2LS:
         self.bred = 0
         self.integrated = 0
         self.evaluations = 0
-        self.best_hypervolume = 0.0
         self.stagnant = 0
         self._in_flight: list[Offspring] = []
 
@@ -233,7 +232,6 @@ class NSGA2LS:
         self._x, self._f, self._v, self._cv = x[keep], f[keep], v[keep], cv[keep]
         self._resort()
         self.evaluations += sum(o.cost for o in outcomes)
-        self.best_hypervolume = self.hypervolume
         self.initialised = True
 
     # ------------------------------------------------------------------ ask / tell
@@ -297,12 +295,13 @@ class NSGA2LS:
         benefit = self._benefit(f, cv, offspring)
         self.credit.update(offspring.operator, benefit, outcome.cost)
         self.evaluations += outcome.cost
-        self.archive.add(outcome.genome, f, v)
+        joined = self.archive.add(outcome.genome, f, v)
         self._survive(outcome.genome, f, v)
         self.integrated += 1
-        hv = self.hypervolume
-        if hv > self.best_hypervolume:
-            self.best_hypervolume = hv
+        # A feasible newcomer to the archive that lies strictly inside the reference box
+        # is dominated by no member, so it adds a positive volume: that is exactly when
+        # the hypervolume improves, without computing it for every child.
+        if joined and cv <= 0.0 and bool(np.all(f < self.reference_point)):
             self.stagnant = 0
         else:
             self.stagnant += 1
@@ -349,7 +348,6 @@ class NSGA2LS:
                 ],
                 dtype=np.int64,
             ),
-            "best_hypervolume": np.array([self.best_hypervolume]),
             "pop_x": self._x,
             "pop_f": self._f,
             "pop_v": self._v,
@@ -383,7 +381,6 @@ class NSGA2LS:
                 for k in ("credit_quality", "credit_uses", "credit_cost", "credit_benefit")
             ]
             in_flight = _unpack_offspring(state)
-            best = float(np.asarray(state["best_hypervolume"])[0])
         except (KeyError, ValueError, TypeError, IndexError) as err:
             raise EvolutionError(f"checkpoint state is incomplete or malformed: {err}") from err
         p = self.settings.population
@@ -408,7 +405,6 @@ class NSGA2LS:
         self.initialised = bool(initialised)
         self.bred, self.integrated, self.evaluations = bred, integrated, evaluations
         self.stagnant = stagnant
-        self.best_hypervolume = best
         self._in_flight = in_flight
         self._resort()
 

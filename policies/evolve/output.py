@@ -2,8 +2,8 @@
 
 The Pareto set records each archive member's objective *means and spreads over several
 evaluation seeds* (``reevaluations``, seeds derived from the run seed), not the single
-evaluation it was selected on: a noisy problem flatters the lucky ones. A problem that
-declares ``deterministic = True`` (the MR-POMDP problems with exact values, the
+evaluation it was selected on: a noisy problem flatters the lucky ones. A deterministic
+problem (its registry entry says so: the MR-POMDP problems with exact values, the
 benchmarks) is evaluated once, and its spread is 0. The re-evaluated members are filtered
 again by constrained domination on their means (for a deterministic problem this changes
 nothing). Constraint violations are averaged too; since violations are >= 0, a policy
@@ -43,11 +43,6 @@ FloatArray = npt.NDArray[np.float64]
 _REEVAL_RUN = 2**31 - 1
 
 
-def is_deterministic(problem: Problem) -> bool:
-    """Whether the problem declares that its evaluations ignore their seeds."""
-    return bool(getattr(problem, "deterministic", False))
-
-
 def reevaluate(
     problem: Problem,
     genomes: FloatArray,
@@ -55,6 +50,7 @@ def reevaluate(
     *,
     seeds: int,
     seed: int,
+    deterministic: bool,
     batch: int = 64,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Means and standard deviations of the objectives, and mean violations, of genomes.
@@ -63,15 +59,16 @@ def reevaluate(
         problem: The problem (its workers hold it through ``executor``).
         genomes: (A, n) genomes.
         executor: Where to evaluate.
-        seeds: Evaluation seeds per genome (1 for a deterministic problem, whatever given).
+        seeds: Evaluation seeds per genome (ignored for a deterministic problem).
         seed: Run seed the evaluation seeds derive from.
+        deterministic: The problem ignores seeds: evaluate each genome once.
         batch: Genomes per task.
 
     Returns:
         (A, M) means, (A, M) standard deviations (population, ddof 0), (A, C) mean
         violations.
     """
-    count = 1 if is_deterministic(problem) else seeds
+    count = 1 if deterministic else seeds
     a = genomes.shape[0]
     offspring = [
         Offspring(
@@ -94,7 +91,9 @@ def reevaluate(
     violations = np.array([o.violations for o in outcomes]).reshape(
         a, count, len(problem.constraints)
     )
-    return values.mean(axis=1), values.std(axis=1), violations.mean(axis=1)
+    # Identical samples have spread 0 exactly (np.std of equal floats can round to 1e-17).
+    spread = np.where(np.ptp(values, axis=1) == 0.0, 0.0, values.std(axis=1))
+    return values.mean(axis=1), spread, violations.mean(axis=1)
 
 
 def code_version() -> str:
@@ -129,6 +128,8 @@ def build_pareto_set(
     result: EvolutionResult,
     config: RunConfig,
     executor: Executor,
+    *,
+    deterministic: bool,
 ) -> ParetoSet:
     """The Pareto set of a result, re-evaluated, with provenance filled in.
 
@@ -145,6 +146,7 @@ def build_pareto_set(
         executor,
         seeds=config.reevaluations,
         seed=int(config.seed or 0),
+        deterministic=deterministic,
     )
     signs = np.array([o.sign for o in problem.objectives])
     keep = unique_nondominated(means * signs, violations.sum(axis=1), config.duplicate_tolerance)
@@ -155,7 +157,7 @@ def build_pareto_set(
         code_version=code_version(),
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         world_sha256=description.source_sha256,
-        config=provenance_config(problem, result, config),
+        config=provenance_config(problem, result, config, deterministic=deterministic),
     )
     return ParetoSet(
         objectives=tuple(problem.objectives),
@@ -172,7 +174,7 @@ def build_pareto_set(
 
 
 def provenance_config(
-    problem: Problem, result: EvolutionResult, config: RunConfig
+    problem: Problem, result: EvolutionResult, config: RunConfig, *, deterministic: bool
 ) -> dict[str, Any]:
     """What the set's provenance records besides its fixed fields (JSON-compatible)."""
     try:
@@ -182,8 +184,8 @@ def provenance_config(
     return {
         "run": config.to_dict(),
         "problem": details,
-        "deterministic": is_deterministic(problem),
-        "reevaluations": 1 if is_deterministic(problem) else config.reevaluations,
+        "deterministic": deterministic,
+        "reevaluations": 1 if deterministic else config.reevaluations,
         "reference_point": [float(v) for v in result.reference_point],
         "hypervolume": float(result.hypervolume),
         "runs": [

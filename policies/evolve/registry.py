@@ -51,6 +51,9 @@ class ProblemEntry:
     """The problem's fixed reference point (minimisation form)."""
     options: frozenset[str] = frozenset()
     """Which :class:`ProblemOptions` the problem accepts; others are refused."""
+    deterministic: bool = False
+    """Evaluations ignore their seeds (exact values): the final set is evaluated once
+    and its spreads are 0."""
 
 
 class ProblemRegistry:

@@ -9,7 +9,6 @@ set fits), then runs, then writes the outputs.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,15 +16,15 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import EvolutionError
-from ..paretoset import ParetoSet
+from ..setfile import read_set, write_set
 from .config import RunConfig
 from .executors import make_executor
 from .output import build_pareto_set, export_archive
+from .problem import Problem
 from .registry import ProblemOptions, ProblemRegistry
 from .runner import EvolutionResult, Progress, evolve, operators_from_config, worker_context
 
 FloatArray = npt.NDArray[np.float64]
-SetWriter = Callable[[Path, ParetoSet], object]
 
 
 @dataclass(frozen=True)
@@ -69,9 +68,7 @@ def run_session(
     registry: ProblemRegistry,
     paths: SessionPaths,
     *,
-    initial_genomes: FloatArray | None = None,
     progress: Progress | None = None,
-    write_set: SetWriter | None = None,
 ) -> SessionResult:
     """Build the problem, run the evolution, write the set, export and history.
 
@@ -79,10 +76,7 @@ def run_session(
         config: Run configuration (command line already applied).
         registry: Problems by name (filled by the composition root).
         paths: Output, export, history and checkpoint locations.
-        initial_genomes: Genomes seeding the initial population (``--init``).
         progress: Progress reporter.
-        write_set: Writes a :class:`~paretochair.policies.paretoset.ParetoSet` to a path
-            (required when ``paths.output`` is set).
 
     Returns:
         The result and the files written.
@@ -95,10 +89,10 @@ def run_session(
     problem, reference = registry.build(
         config.problem, ProblemOptions(world=config.world, model=config.model, nodes=config.nodes)
     )
+    deterministic = registry.get(config.problem).deterministic
     if paths.output is not None:
-        if write_set is None:
-            raise EvolutionError("internal error: no set writer given for -o")
         problem.describe()  # benchmarks refuse here, before any evaluation
+    initial_genomes = initial_population(config.init, problem) if config.init else None
     _prepare_directories(paths)
     operators = operators_from_config(problem, config)
     written: list[Path] = []
@@ -120,13 +114,33 @@ def run_session(
         history = paths.history_path()
         if history is not None:
             written.append(history)
-        if paths.output is not None and write_set is not None:
-            pareto_set = build_pareto_set(problem, result, config, executor)
+        if paths.output is not None:
+            pareto_set = build_pareto_set(
+                problem, result, config, executor, deterministic=deterministic
+            )
             write_set(paths.output, pareto_set)
             written.append(paths.output)
     if paths.export is not None:
         written.extend(export_archive(paths.export, problem, result))
     return SessionResult(result=result, written=tuple(written))
+
+
+def initial_population(path: str | Path, problem: Problem) -> FloatArray:
+    """The genomes of a Pareto set file, checked against the problem (``--init``)."""
+    pset = read_set(path)
+    names = tuple(o.name for o in problem.objectives)
+    if pset.objective_names != names:
+        raise EvolutionError(
+            f"{path}: its objectives {list(pset.objective_names)} are not the problem's "
+            f"{list(names)}"
+        )
+    n = problem.lower.shape[0]
+    if pset.params.shape[1] != n:
+        raise EvolutionError(
+            f"{path}: its policies have {pset.params.shape[1]} parameters; "
+            f"{problem.name!r} needs {n}"
+        )
+    return np.array(pset.params, dtype=np.float64)
 
 
 def _prepare_directories(paths: SessionPaths) -> None:

@@ -21,9 +21,6 @@ SeedArray = npt.NDArray[np.uint64]
 class _Benchmark:
     """Shared plumbing of the box-bounded benchmark problems."""
 
-    deterministic = True
-    """Evaluations ignore their seeds."""
-
     def __init__(self, name: str, n_var: int, objectives: tuple[Objective, ...]) -> None:
         self._name = name
         self._n_var = n_var

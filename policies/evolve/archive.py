@@ -67,18 +67,45 @@ class Archive:
     def add(self, genome: FloatArray, objectives: FloatArray, violations: FloatArray) -> bool:
         """Offer a solution; True if it joined the archive."""
         cv = float(violations.sum())
-        if len(self) and (
-            np.any(dominated_by(objectives, cv, self._f, self._cv))
-            or np.any(duplicates(objectives, cv, self._f, self._cv, self._tolerance))
-        ):
-            return False
-        keep = ~dominates(objectives, cv, self._f, self._cv)
+        if len(self) == 0:
+            keep = np.zeros(0, dtype=bool)
+        elif cv <= 0.0 and self._cv.max() <= 0.0:
+            keep_or_none = self._feasible_offer(objectives)
+            if keep_or_none is None:
+                return False
+            keep = keep_or_none
+        else:
+            if np.any(dominated_by(objectives, cv, self._f, self._cv)) or np.any(
+                duplicates(objectives, cv, self._f, self._cv, self._tolerance)
+            ):
+                return False
+            keep = ~dominates(objectives, cv, self._f, self._cv)
         self._x = np.vstack([self._x[keep], genome[None, :]])
         self._f = np.vstack([self._f[keep], objectives[None, :]])
         self._v = np.vstack([self._v[keep], violations[None, :]])
         self._cv = np.append(self._cv[keep], cv)
         self._hv_cache = None
         return True
+
+    def _feasible_offer(self, objectives: FloatArray) -> npt.NDArray[np.bool_] | None:
+        """All feasible (the usual case): one pass over the differences to every member.
+
+        Returns None when a member dominates or duplicates the offer, else the mask of
+        the members it does not dominate. Same answers as the general path, faster.
+        """
+        diff = self._f - objectives
+        not_worse = diff <= 0.0  # member <= offer, per objective
+        weakly = not_worse.all(axis=1)
+        if np.any(weakly):
+            rows = diff[weakly]
+            if np.any((rows < 0.0).any(axis=1)):
+                return None  # a member dominates the offer
+        scale = self._tolerance * np.maximum(1.0, np.abs(objectives))
+        if np.any((np.abs(diff) <= scale).all(axis=1)):
+            return None  # a duplicate
+        dominated = (diff >= 0.0).all(axis=1) & (diff > 0.0).any(axis=1)
+        keep: npt.NDArray[np.bool_] = np.logical_not(dominated)
+        return keep
 
     def hypervolume(self, reference_point: FloatArray) -> float:
         """Hypervolume of the feasible members against ``reference_point`` (min form)."""

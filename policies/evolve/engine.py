@@ -250,7 +250,12 @@ class NSGA2LS:
             )
         k = self.bred
         rng = derived_rng(self.seed, self.run, _BREED, k)
-        op_index = int(rng.choice(len(self.operators), p=self.credit.probabilities()))
+        # Roulette by inverse CDF (Generator.choice with p= costs ~5x more per call).
+        cumulative = np.cumsum(self.credit.probabilities())
+        op_index = min(
+            int(np.searchsorted(cumulative, rng.random() * cumulative[-1], side="right")),
+            len(self.operators) - 1,
+        )
         op = self.operators[op_index]
         weights = np.zeros(self.n_obj)
         ideal = np.zeros(self.n_obj)

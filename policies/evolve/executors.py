@@ -10,6 +10,7 @@ thread).
 from __future__ import annotations
 
 import concurrent.futures
+import concurrent.futures.process
 import multiprocessing
 import os
 from collections.abc import Sequence
@@ -113,6 +114,24 @@ class InlineExecutor:
         self.close()
 
 
+class _PoolBatch:
+    """A process-pool future whose dead-worker error names what happened."""
+
+    def __init__(self, future: concurrent.futures.Future[list[Outcome]]) -> None:
+        self._future = future
+
+    def result(self) -> list[Outcome]:
+        try:
+            return self._future.result()
+        except concurrent.futures.process.BrokenProcessPool as err:
+            raise EvolutionError(
+                f"a worker process died (killed, out of memory, or a crash in the problem): {err}"
+            ) from err
+
+    def cancel(self) -> bool:
+        return self._future.cancel()
+
+
 class ProcessExecutor:
     """A local process pool (``spawn`` start method), one BLAS thread per worker.
 
@@ -155,10 +174,7 @@ class ProcessExecutor:
         """Queue ``batch`` on the pool."""
         if self._pool is None:
             raise EvolutionError("executor is closed")
-        future: concurrent.futures.Future[list[Outcome]] = self._pool.submit(
-            execute_in_process, list(batch)
-        )
-        return future
+        return _PoolBatch(self._pool.submit(execute_in_process, list(batch)))
 
     def close(self) -> None:
         """Cancel queued batches, wait for running ones, stop the workers (idempotent)."""

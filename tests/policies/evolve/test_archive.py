@@ -32,6 +32,21 @@ def test_archive_equals_the_unique_nondominated_set_of_everything_offered(data):
     np.testing.assert_array_equal(np.sort(archive.genomes[:, 0]), np.sort(expected.astype(float)))
 
 
+feasible_offers = st.integers(1, 60).flatmap(
+    lambda n: arrays(np.float64, (n, 3), elements=st.integers(0, 5).map(float))
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(feasible_offers)
+def test_unconstrained_archive_equals_the_unique_nondominated_set(f):
+    archive = Archive(n_var=1, n_obj=3, n_con=0, tolerance=1e-9)
+    for i in range(len(f)):
+        archive.add(np.array([float(i)]), f[i], np.zeros(0))
+    expected = unique_nondominated(f, np.zeros(len(f)), 1e-9)
+    np.testing.assert_array_equal(np.sort(archive.genomes[:, 0]), expected.astype(float))
+
+
 def test_hypervolume_counts_only_feasible_members_inside_the_reference_box():
     archive = Archive(n_var=1, n_obj=2, n_con=1, tolerance=0.0)
     archive.add(np.zeros(1), np.array([0.5, 0.5]), np.zeros(1))

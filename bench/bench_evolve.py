@@ -1,0 +1,209 @@
+"""NSGA2-LS: anthrax hypervolume over time, and the engine's own cost per child.
+
+1. Anthrax (stochastic FSCs, exact values, CG local search, evaluated in this process):
+   the archive's hypervolume after 10, 60 and 300 s of search, as a share of the
+   hypervolume of the exactly enumerated front of deterministic FSCs of the same size
+   (same reference point). Above 1 means the stochastic controllers found beat every
+   deterministic one. Smoke mode: 2 nodes, 1/2/3 s.
+2. Engine overhead: children per second of the engine alone on ZDT1 and DTLZ2 (whose
+   evaluation costs microseconds), with the time per child split into sorting
+   (constrained non-dominated sorting), crowding distances, operators (SBX + PM),
+   evaluation, and bookkeeping (everything else: tournaments, seeds, credit, archive,
+   survival). It must stay far below one shuttle-run evaluation (~10 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+import paretochair.policies.evolve.engine as engine_module
+from paretochair.daemon.problems import default_registry
+from paretochair.policies.evolve.archive import hypervolume
+from paretochair.policies.evolve.config import RunConfig
+from paretochair.policies.evolve.engine import NSGA2LS
+from paretochair.policies.evolve.executors import InlineExecutor
+from paretochair.policies.evolve.operators import SimulatedBinaryCrossover
+from paretochair.policies.evolve.registry import ProblemOptions
+from paretochair.policies.evolve.runner import evolve, operators_from_config, worker_context
+from paretochair.policies.evolve.testproblems import DTLZ2, ZDT1
+from paretochair.policies.evolve.worker import WorkerContext, execute
+from paretochair.policies.fsc_deterministic import enumerate_front
+
+try:
+    from bench.common import print_table
+except ImportError:  # run as a script from bench/
+    from common import print_table  # type: ignore[no-redef]
+
+
+class _Marks:
+    """Progress receiver that notes the hypervolume when the search time passes marks."""
+
+    def __init__(self, marks: tuple[float, ...]) -> None:
+        self.marks = list(marks)
+        self.start = time.monotonic()
+        self.seen: list[tuple[float, float, int, int]] = []
+
+    def start_run(self, run: int, runs: int, engine: NSGA2LS) -> None:
+        self.start = time.monotonic()
+
+    def update(self, run: int, engine: NSGA2LS) -> None:
+        elapsed = time.monotonic() - self.start
+        while self.marks and elapsed >= self.marks[0]:
+            self.seen.append(
+                (self.marks.pop(0), engine.hypervolume, engine.evaluations, engine.integrated)
+            )
+
+    def end_run(self, run: int, engine: NSGA2LS, reason: str) -> None:
+        for mark in self.marks:
+            self.seen.append((mark, engine.hypervolume, engine.evaluations, engine.integrated))
+
+
+def anthrax_over_time(smoke: bool) -> None:
+    nodes = 2 if smoke else 3
+    marks = (1.0, 2.0, 3.0) if smoke else (10.0, 60.0, 300.0)
+    problem, reference = default_registry().build("anthrax", ProblemOptions(nodes=nodes))
+    t0 = time.perf_counter()
+    exact = enumerate_front(problem.model, nodes)  # type: ignore[attr-defined]
+    enumeration_s = time.perf_counter() - t0
+    signs = np.array([o.sign for o in problem.objectives])
+    exact_hv = hypervolume(exact.values * signs, reference)
+    config = RunConfig(problem="anthrax", seed=1, time=marks[-1] + 0.5, nodes=nodes, workers=0)
+    operators = operators_from_config(problem, config)
+    marker = _Marks(marks)
+    with InlineExecutor(worker_context(problem, operators)) as executor:
+        result = evolve(
+            problem,
+            config,
+            executor,
+            reference_point=reference,
+            operators=operators,
+            progress=marker,
+        )
+    rows = [
+        (f"{mark:g}", f"{hv / exact_hv:.4f}", evaluations, children)
+        for mark, hv, evaluations, children in marker.seen
+    ]
+    print_table(
+        f"anthrax, {nodes}-node FSCs: archive hypervolume / enumerated deterministic front "
+        f"({exact.count} controllers, {len(exact)} on the front, enumerated in "
+        f"{enumeration_s:.1f} s); final archive {result.genomes.shape[0]} solutions",
+        ["seconds", "HV ratio", "evaluations", "children"],
+        rows,
+    )
+
+
+class _Timed:
+    """Accumulates the wall time of calls to a function."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.fn = fn
+        self.seconds = 0.0
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+
+class _TimedVariation:
+    """SBX + PM with its time accumulated."""
+
+    def __init__(self) -> None:
+        self.inner = SimulatedBinaryCrossover()
+        self.name = self.inner.name
+        self.n_parents = self.inner.n_parents
+        self.seconds = 0.0
+
+    def vary(
+        self, parents: np.ndarray, lower: np.ndarray, upper: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        t0 = time.perf_counter()
+        child = self.inner.vary(parents, lower, upper, rng)
+        self.seconds += time.perf_counter() - t0
+        return child
+
+
+def engine_overhead(smoke: bool) -> None:
+    children = 500 if smoke else 5000
+    rows = []
+    for problem in (ZDT1(), DTLZ2()):
+        ranks = _Timed(engine_module.constrained_ranks)
+        crowd = _Timed(engine_module.crowding_distance)
+        saved = (engine_module.constrained_ranks, engine_module.crowding_distance)
+        engine_module.constrained_ranks = ranks
+        engine_module.crowding_distance = crowd
+        try:
+            variation = _TimedVariation()
+            ref = np.full(len(problem.objectives), 1.1)
+            engine = NSGA2LS(problem, [variation], ref, seed=0)
+            context = WorkerContext(problem, {})
+            initial = engine.initial_offspring()
+            engine.tell_initial(initial, execute(context, initial))
+            ranks.seconds = crowd.seconds = variation.seconds = 0.0
+            evaluation = 0.0
+            t0 = time.perf_counter()
+            while engine.integrated < children:
+                while engine.can_ask():
+                    engine.ask()
+                oldest = engine.in_flight[0]
+                t1 = time.perf_counter()
+                outcome = execute(context, [oldest])[0]
+                evaluation += time.perf_counter() - t1
+                engine.tell(oldest, outcome)
+            total = time.perf_counter() - t0
+        finally:
+            engine_module.constrained_ranks, engine_module.crowding_distance = saved
+        engine_only = total - evaluation
+        per_child = engine_only / children
+        parts = {
+            "sorting": ranks.seconds,
+            "crowding": crowd.seconds,
+            "operators": variation.seconds,
+        }
+        parts["bookkeeping"] = engine_only - sum(parts.values())
+        rows.append(
+            (
+                f"{problem.name} (M={len(problem.objectives)})",
+                f"{children / engine_only:.0f}",
+                f"{per_child * 1e6:.0f}",
+                *(f"{100 * v / engine_only:.0f} %" for v in parts.values()),
+                f"{evaluation / children * 1e6:.0f}",
+                f"{10e-3 / per_child:.0f}x",
+                len(engine.archive),
+            )
+        )
+    print_table(
+        f"engine overhead per child (population 100, window 16, {children} children, "
+        "evaluation excluded)",
+        [
+            "problem",
+            "children/s",
+            "µs/child",
+            "sorting",
+            "crowding",
+            "operators",
+            "bookkeeping",
+            "eval µs",
+            "10 ms eval / overhead",
+            "archive",
+        ],
+        rows,
+    )
+
+
+def main(smoke: bool = False) -> None:
+    engine_overhead(smoke)
+    anthrax_over_time(smoke)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--smoke", action="store_true", help="a few seconds, for CI")
+    main(ap.parse_args().smoke)

@@ -15,9 +15,18 @@ problem is chosen, and with its fixed hypervolume reference point (minimisation 
   finds no treasure, always opening a door hurts most), so every Pareto-optimal policy
   counts;
 - ``zdt1``: (1.1, 1.1), the usual choice just beyond the front's nadir (1, 1);
-- ``dtlz2``: (1.1, 1.1, 1.1), likewise for the unit sphere's octant.
+- ``dtlz2``: (1.1, 1.1, 1.1), likewise for the unit sphere's octant;
+- ``shuttle-run`` (paper §4.2, RNN policies on ``sim/``'s fast kernel; ``--world``
+  chooses the course, default the shipped ``shuttle-run``; ``--steps`` the trial length,
+  default 20,000): (laps, contacts, power) = (0, steps, steps · (α v_max + β ω_max)) in
+  natural units, i.e. (-0, steps, P_max) in minimisation form — no lap, in contact at
+  every step, full speed and full turn at every step: the worst value each objective
+  can take, so every policy that reaches a goal counts. Its final set is cross-checked
+  in the physics-accurate pymunk backend (:attr:`ProblemEntry.crosscheck`).
 
-All four are deterministic (exact values), so their final sets are evaluated once.
+The FSC problems and the benchmarks are deterministic (exact values), so their final
+sets are evaluated once. The shuttle-run is deterministic on noise-free worlds too, but
+is re-evaluated over seeds, because worlds may carry sensor noise.
 """
 
 from __future__ import annotations
@@ -74,6 +83,38 @@ def _dtlz2(options: ProblemOptions) -> Problem:
     return DTLZ2()
 
 
+def _shuttle_run(options: ProblemOptions) -> Problem:
+    from ..sim.problem import ShuttleRunProblem  # noqa: PLC0415 - imported when chosen
+    from ..sim.world import load_world  # noqa: PLC0415
+
+    return ShuttleRunProblem(
+        load_world(options.world if options.world is not None else "shuttle-run"),
+        "kernel",
+        steps=options.steps,
+        contacts_as_constraint=options.contacts_as_constraint,
+    )
+
+
+def _shuttle_in_pymunk(problem: Problem) -> Problem:
+    """The same shuttle-run (world, rules) on the pymunk backend."""
+    from ..sim.problem import ShuttleRunProblem  # noqa: PLC0415 - imported when chosen
+
+    if not isinstance(problem, ShuttleRunProblem):
+        raise TypeError(f"{problem.name!r} is not the shuttle-run")
+    return ShuttleRunProblem(problem.world, "pymunk", rules=problem.rules)
+
+
+def shuttle_reference_point(problem: Problem) -> npt.NDArray[np.float64]:
+    """The shuttle-run's reference point (module docstring), minimisation form."""
+    from ..sim.problem import ShuttleRunProblem  # noqa: PLC0415 - imported when chosen
+
+    if not isinstance(problem, ShuttleRunProblem):
+        raise TypeError(f"{problem.name!r} is not the shuttle-run")
+    rules, chair = problem.rules, problem.world.chair
+    worst_power = rules.steps * (rules.alpha * chair.v_max + rules.beta * chair.omega_max)
+    return np.array([-0.0, float(rules.steps), worst_power])
+
+
 def default_registry() -> ProblemRegistry:
     """Every problem shipped with paretochair."""
     registry = ProblemRegistry()
@@ -107,6 +148,17 @@ def default_registry() -> ProblemRegistry:
             build=_dtlz2,
             reference_point=lambda problem: np.full(3, 1.1),
             deterministic=True,
+        )
+    )
+    registry.register(
+        ProblemEntry(
+            name="shuttle-run",
+            summary="shuttle-run of paper §4.2: RNN chairs on the fast kernel",
+            build=_shuttle_run,
+            reference_point=shuttle_reference_point,
+            options=frozenset({"world", "steps", "contacts_as_constraint"}),
+            deterministic=False,
+            crosscheck=_shuttle_in_pymunk,
         )
     )
     return registry

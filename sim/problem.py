@@ -28,6 +28,7 @@ Choices the paper leaves open, and what we chose:
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -189,9 +190,9 @@ class ShuttleRunProblem:
         )
 
     def details(self) -> dict[str, Any]:
-        """Problem settings for the provenance (JSON-compatible)."""
+        """Problem settings for the provenance (JSON types only: lists, not tuples)."""
         w = self.world
-        return {
+        settings = {
             "world": w.name,
             "world_source": w.source,
             "backend": self.backend_name,
@@ -204,6 +205,9 @@ class ShuttleRunProblem:
             "noise": dataclasses.asdict(w.noise),
             "goal_radius": w.goal_radius,
         }
+        # a JSON round trip turns the dataclasses' tuples into lists, as the set file needs
+        jsonable: dict[str, Any] = json.loads(json.dumps(settings))
+        return jsonable
 
 
 def _name_of(obj: object) -> str:

@@ -46,6 +46,13 @@ violation 1): the penalty alone would not keep a chair that never moves out of t
 front, since it is the best possible on power; with Deb's constrained domination every
 chair that reaches a goal beats it. Contacts can be declared a constraint too
 (``contacts_as_constraint``), then any contact step makes the trial infeasible.
+
+Violations are *graded*, so that the search is not left on a plateau among infeasible
+chairs (constrained domination compares infeasible solutions by their violation alone,
+which would otherwise discard the paper's plateau-breaking 1/(1 + d_G) term):
+``no-goal`` is d_G / (1 + d_G) ∈ (0, 1) for a trial without a lap — smaller the closer
+the chair ended to its goal — and 0 otherwise; ``contacts`` is the share of the steps
+spent in contact, in (0, 1], and 0 without contact.
 """
 
 from __future__ import annotations
@@ -141,9 +148,10 @@ def objective_values(batch: TrialBatch, rules: ShuttleRules) -> tuple[FloatArray
     values = np.stack(
         [r1 / rules.goal_reward, batch.contact_steps.astype(np.float64), batch.power], axis=1
     )
-    violations = [(batch.laps == 0).astype(np.float64)]
+    d = batch.final_distance
+    violations = [np.where(batch.laps == 0, d / (1.0 + d), 0.0)]
     if rules.contacts_as_constraint:
-        violations.append((batch.contact_steps > 0).astype(np.float64))
+        violations.append(batch.contact_steps.astype(np.float64) / rules.steps)
     return values, np.stack(violations, axis=1)
 
 

@@ -26,6 +26,27 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser.add_argument("--world", metavar="W", help="world file (simulated problems)")
     parser.add_argument("--model", metavar="M.yaml", help="MR-POMDP model file (FSC problems)")
     parser.add_argument("--nodes", type=int, metavar="N", help="FSC size (FSC problems)")
+    parser.add_argument(
+        "--steps", type=int, metavar="N", help="trial length in control steps (simulated problems)"
+    )
+    parser.add_argument(
+        "--contacts-constraint",
+        action="store_const",
+        const=True,
+        default=None,
+        help="shuttle-run: any contact makes a policy infeasible",
+    )
+    parser.add_argument(
+        "--max-policies", type=int, metavar="N", help="thin the written set to N policies"
+    )
+    parser.add_argument(
+        "--no-crosscheck",
+        action="store_const",
+        const=False,
+        default=None,
+        dest="crosscheck",
+        help="skip re-evaluating the final set in the problem's independent evaluator",
+    )
     parser.add_argument("--config", metavar="RUN.yaml", help="run configuration file")
     budget = parser.add_mutually_exclusive_group()
     budget.add_argument("--evaluations", type=int, metavar="N", help="evaluation budget")
@@ -68,6 +89,10 @@ def run(args: argparse.Namespace) -> int:
             "world": args.world,
             "model": args.model,
             "nodes": args.nodes,
+            "steps": args.steps,
+            "contacts_as_constraint": args.contacts_constraint,
+            "max_policies": args.max_policies,
+            "crosscheck": args.crosscheck,
             "evaluations": args.evaluations,
             "time": args.time,
             "stagnation": args.stagnation,

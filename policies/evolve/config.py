@@ -36,6 +36,13 @@ class RunConfig:
     nodes: int | None = None
     """FSC size |N| (number of controller nodes), for FSC problems (None: the problem's
     default)."""
+    steps: int | None = None
+    """Trial length in control steps, for simulated problems (None: the problem's default,
+    20,000 for the shuttle-run as in the paper)."""
+    contacts_as_constraint: bool | None = None
+    """Shuttle-run: any contact step makes a trial infeasible (the paper's selector
+    "disregarded policies which hit obstacles"; DESIGN.md §3 names collisions as the
+    constraint example). None: the problem's default (contacts are an objective only)."""
     seed: int | None = None
     """Run seed (>= 0); every random number of the run derives from it. Required."""
     evaluations: int | None = None
@@ -89,6 +96,12 @@ class RunConfig:
     reevaluations: int = 10
     """Seeds over which the final set's objective means and spreads are measured
     (deterministic problems need and get one)."""
+    max_policies: int | None = None
+    """Thin the written set to at most this many policies, keeping those that preserve
+    the most hypervolume (None: every non-dominated solution)."""
+    crosscheck: bool = True
+    """Evaluate the final set once more with the problem's independent evaluator, when
+    its registry entry has one (the shuttle-run: pymunk)."""
     history_interval: int = 100
     """A history row every this many integrated children (plus the first and last)."""
     checkpoint_interval: float = 60.0
@@ -132,6 +145,10 @@ class RunConfig:
                 f"run config: local_search must be auto, cg, greedy or off, "
                 f"got {self.local_search!r}"
             )
+        if self.steps is not None and self.steps < 1:
+            raise EvolutionError(f"run config: steps must be >= 1, got {self.steps}")
+        if self.max_policies is not None and self.max_policies < 1:
+            raise EvolutionError(f"run config: max_policies must be >= 1, got {self.max_policies}")
         if self.checkpoint_interval < 0:
             raise EvolutionError("run config: checkpoint_interval must be >= 0")
 
@@ -182,6 +199,8 @@ RESUMABLE_CHANGES = frozenset(
         "scheduler",
         "checkpoint_interval",
         "reevaluations",
+        "max_policies",
+        "crosscheck",
     }
 )
 

@@ -130,8 +130,17 @@ def build_pareto_set(
     executor: Executor,
     *,
     deterministic: bool,
+    crosscheck: Problem | None = None,
 ) -> ParetoSet:
     """The Pareto set of a result, re-evaluated, with provenance filled in.
+
+    After re-evaluation and the constrained-domination filter, the set is thinned to
+    ``config.max_policies`` (:func:`thin`), then, with a ``crosscheck`` problem (an
+    independent evaluator, e.g. pymunk for the fast kernel), every kept policy is
+    evaluated once more there (seed: the first re-evaluation seed). Its values are
+    recorded in the provenance, and a constraint it violates makes the policy infeasible
+    in the set too (violations are combined by maximum): a doubt in either evaluator
+    is a violation.
 
     Raises:
         EvolutionError: if the problem's genomes are not policies (benchmarks) or the
@@ -150,6 +159,37 @@ def build_pareto_set(
     )
     signs = np.array([o.sign for o in problem.objectives])
     keep = unique_nondominated(means * signs, violations.sum(axis=1), config.duplicate_tolerance)
+    if config.max_policies is not None:
+        keep = keep[
+            thin(
+                means[keep] * signs,
+                violations[keep].sum(axis=1),
+                result.reference_point,
+                config.max_policies,
+            )
+        ]
+    violations = violations.copy()
+    extra: dict[str, Any] = {}
+    if crosscheck is not None:
+        cross = crosscheck.evaluate(
+            result.genomes[keep],
+            np.array(
+                [
+                    derived_uint64(
+                        int(config.seed or 0), _REEVAL_RUN, 0, int(i) * config.reevaluations
+                    )
+                    for i in keep
+                ],
+                dtype=np.uint64,
+            ),
+        )
+        violations[keep] = np.maximum(violations[keep], cross.violations)
+        extra["crosscheck"] = {
+            "problem": crosscheck.describe().details,
+            "values": cross.values.tolist(),
+            "violations": cross.violations.tolist(),
+            "max_abs_difference": np.abs(cross.values - means[keep]).max(axis=0).tolist(),
+        }
     provenance = Provenance(
         problem=problem.name,
         seed=config.seed,
@@ -157,7 +197,10 @@ def build_pareto_set(
         code_version=code_version(),
         created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         world_sha256=description.source_sha256,
-        config=provenance_config(problem, result, config, deterministic=deterministic),
+        config={
+            **provenance_config(problem, result, config, deterministic=deterministic),
+            **extra,
+        },
     )
     return ParetoSet(
         objectives=tuple(problem.objectives),
@@ -171,6 +214,44 @@ def build_pareto_set(
         limits=description.limits,
         provenance=provenance,
     )
+
+
+def thin(
+    objectives: FloatArray, violation: FloatArray, reference: FloatArray, size: int
+) -> npt.NDArray[np.int64]:
+    """Indices (ascending) of at most ``size`` points that keep the most hypervolume.
+
+    Greedy: while too many remain, drop the point whose exclusive hypervolume
+    contribution (moocore, against ``reference``, minimisation form) is smallest — ties
+    to the highest index — recomputing after each removal. The best point on each
+    objective is never dropped, so the set keeps its extremes (the paper's fastest and
+    most frugal policies). Infeasible points (``violation > 0``) go first, most violating
+    first, before any feasible one.
+    """
+    import moocore  # noqa: PLC0415 - only needed when thinning
+
+    alive = list(range(objectives.shape[0]))
+    feasible = violation <= 0
+    protected = (
+        {
+            int(np.argmin(np.where(feasible, objectives[:, k], np.inf)))
+            for k in range(objectives.shape[1])
+        }
+        if feasible.any()
+        else set()
+    )
+    while len(alive) > size:
+        bad = [i for i in alive if not feasible[i]]
+        if bad:
+            alive.remove(max(bad, key=lambda i: (violation[i], i)))
+            continue
+        contributions = np.asarray(moocore.hv_contributions(objectives[alive], ref=reference))
+        order = sorted(range(len(alive)), key=lambda j: (contributions[j], -alive[j]))
+        victim = next((alive[j] for j in order if alive[j] not in protected), None)
+        if victim is None:  # only extremes left: more objectives than ``size``
+            victim = alive[order[0]]
+        alive.remove(victim)
+    return np.asarray(sorted(alive), dtype=np.int64)
 
 
 def provenance_config(

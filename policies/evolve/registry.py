@@ -31,10 +31,17 @@ class ProblemOptions:
     """Model file (MR-POMDP problems); None: the shipped model."""
     nodes: int | None = None
     """FSC size |N| (FSC problems); None: the entry's default."""
+    steps: int | None = None
+    """Trial length in control steps (simulated problems); None: the problem's default."""
+    contacts_as_constraint: bool | None = None
+    """Make any contact with an obstacle a constraint violation (the shuttle-run)."""
 
     def given(self) -> set[str]:
         """Names of the options that are set."""
-        return {k for k in ("world", "model", "nodes") if getattr(self, k) is not None}
+        return {k for k in _OPTION_NAMES if getattr(self, k) is not None}
+
+
+_OPTION_NAMES = ("world", "model", "nodes", "steps", "contacts_as_constraint")
 
 
 @dataclass(frozen=True)
@@ -54,6 +61,12 @@ class ProblemEntry:
     deterministic: bool = False
     """Evaluations ignore their seeds (exact values): the final set is evaluated once
     and its spreads are 0."""
+    crosscheck: Callable[[Problem], Problem] | None = None
+    """Builds an independent evaluator of the same problem (e.g. the physics-accurate
+    pymunk backend for a problem evolved on the fast kernel). The final set is evaluated
+    once more with it: its values are recorded in the provenance, and its constraint
+    violations are combined with the primary's (the larger counts), so a policy that
+    fails in either evaluator is infeasible."""
 
 
 class ProblemRegistry:

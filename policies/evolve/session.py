@@ -86,10 +86,17 @@ def run_session(
         raise EvolutionError("nothing to write: give an output set (-o) and/or --export DIR")
     if paths.resume and paths.checkpoint is None:
         raise EvolutionError("--resume needs the checkpoint directory")
-    problem, reference = registry.build(
-        config.problem, ProblemOptions(world=config.world, model=config.model, nodes=config.nodes)
+    options = ProblemOptions(
+        world=config.world,
+        model=config.model,
+        nodes=config.nodes,
+        steps=config.steps,
+        contacts_as_constraint=config.contacts_as_constraint,
     )
-    deterministic = registry.get(config.problem).deterministic
+    problem, reference = registry.build(config.problem, options)
+    entry = registry.get(config.problem)
+    deterministic = entry.deterministic
+    crosscheck = entry.crosscheck if config.crosscheck else None
     if paths.output is not None:
         problem.describe()  # benchmarks refuse here, before any evaluation
     initial_genomes = initial_population(config.init, problem) if config.init else None
@@ -116,7 +123,12 @@ def run_session(
             written.append(history)
         if paths.output is not None:
             pareto_set = build_pareto_set(
-                problem, result, config, executor, deterministic=deterministic
+                problem,
+                result,
+                config,
+                executor,
+                deterministic=deterministic,
+                crosscheck=None if crosscheck is None else crosscheck(problem),
             )
             write_set(paths.output, pareto_set)
             written.append(paths.output)

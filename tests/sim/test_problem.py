@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import pickle
@@ -72,8 +73,11 @@ def test_evaluate_agrees_with_a_direct_backend_run():
     np.testing.assert_array_equal(evaluation.values, values)
     np.testing.assert_array_equal(evaluation.violations, violations)
     assert evaluation.cost == 4
-    # 200 steps are too few for a lap: every random genome is infeasible here
-    assert np.all(evaluation.violations[:, 0] == 1)
+    # 200 steps are too few for a lap: every random genome is infeasible here, the more
+    # so the farther it ended from the goal (graded violation d / (1 + d))
+    d = batch.final_distance
+    np.testing.assert_allclose(evaluation.violations[:, 0], d / (1 + d))
+    assert np.all((evaluation.violations[:, 0] > 0) & (evaluation.violations[:, 0] < 1))
     assert np.all(evaluation.values[:, 0] < 0)
 
 
@@ -100,6 +104,22 @@ def test_contacts_as_constraint_and_steps_options():
     assert [c.name for c in problem.constraints] == ["no-goal", "contacts"]
     evaluation = problem.evaluate(np.zeros((2, 44)), np.zeros(2, np.uint64))
     assert evaluation.violations.shape == (2, 2)
+
+
+def test_contact_violation_is_the_share_of_steps_in_contact(tmp_path):
+    world = empty_corridor(tmp_path)
+    problem = ShuttleRunProblem(world, steps=400, contacts_as_constraint=True)
+    batch = PymunkBackend().run(
+        world,
+        problem.spec,
+        straight_genome(problem)[None, :],
+        problem.rules,
+        np.zeros(1, np.uint64),
+    )
+    bumped = dataclasses.replace(batch, contact_steps=np.array([100]))
+    _, violations = objective_values(bumped, problem.rules)
+    assert violations[0, 1] == pytest.approx(100 / 400)
+    assert violations[0, 0] == 0  # it reached a goal
 
 
 def test_empty_batch_costs_nothing():

@@ -22,7 +22,8 @@ def test_keeps_the_requested_count_and_both_extremes():
     kept = thin(points, np.zeros(50), REF, 7)
     assert len(kept) == 7
     assert list(kept) == sorted(kept)
-    assert 0 in kept and 49 in kept  # the best on each objective
+    assert 0 in kept
+    assert 49 in kept
 
 
 def test_greedy_thinning_beats_an_even_index_subsample():
@@ -38,9 +39,11 @@ def test_infeasible_points_go_first_most_violating_first():
     points = _front(6)
     violation = np.array([0, 0.5, 0, 0.2, 0, 0])
     kept = thin(points, violation, REF, 5)
-    assert 1 not in kept and 3 in kept
+    assert 1 not in kept
+    assert 3 in kept
     kept = thin(points, violation, REF, 4)
-    assert 1 not in kept and 3 not in kept
+    assert 1 not in kept
+    assert 3 not in kept
 
 
 def test_nothing_removed_when_already_small():

@@ -7,6 +7,7 @@ importing this module costs nothing and works without a display.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -135,6 +136,7 @@ def render_speed(
     smooth_s: float = 5.0,
     title: str | None = None,
     dpi: int = 120,
+    switches: Sequence[tuple[float, str]] = (),
 ) -> Path:
     """Write a PNG of translational speed over time, raw and smoothed (paper Fig. 9).
 
@@ -142,6 +144,7 @@ def render_speed(
         trajectory: the run.
         out: PNG path.
         smooth_s: width of the moving-average window, s.
+        switches: (time s, label) of policy changes, drawn as labelled dashed lines.
         title: figure title (default: the world's name).
         dpi: resolution.
     """
@@ -166,6 +169,16 @@ def render_speed(
             )
         for lap_t in t[1:][np.diff(trajectory.lap) > 0]:
             ax.axvline(lap_t, color="tab:red", lw=0.6, alpha=0.5)
+        for switch_t, label in switches:
+            ax.axvline(switch_t, color="black", lw=1.2, ls="--")
+            ax.annotate(
+                label,
+                (switch_t, 1.0),
+                xycoords=("data", "axes fraction"),
+                xytext=(3, -12),
+                textcoords="offset points",
+                fontsize=8,
+            )
         ax.set_xlabel("time (s)")
         ax.set_ylabel("speed (m/s)")
         ax.set_xlim(float(t[0]), float(t[-1]))

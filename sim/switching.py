@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -22,9 +23,10 @@ from ..policies.paretoset import ParetoSet
 from ..policies.rnn import RNNSpec
 from ..policies.selector import NearestSelector, Selection, Selector
 from ..policies.setfile import check_compatible
+from .drive import DriveResult, drive
 from .errors import SimError
 from .pymunk_backend import Scan, check_policy_fits
-from .shuttle import chair_limits
+from .shuttle import ShuttleRules, chair_limits
 from .world import Point, Pose, World
 
 IntArray = npt.NDArray[np.int64]
@@ -114,3 +116,79 @@ def _check_schedule(schedule: Sequence[PreferenceChange]) -> None:
                 f"preference changes must be at increasing steps: {after.at_step} follows "
                 f"{before.at_step}"
             )
+
+
+@dataclass(frozen=True)
+class PhaseSummary:
+    """What the chair did while one preference was in force."""
+
+    preference: Mapping[str, float]
+    """The preference of this phase."""
+    policy: int
+    """Index of the policy that drove."""
+    first_step: int
+    """First step of the phase (0-based)."""
+    steps: int
+    """Steps in the phase."""
+    legs: int
+    """Goals reached during the phase."""
+    median_speed: float
+    """Median applied forward speed, m/s (paper Fig. 8 compares policies by it)."""
+    power: float
+    """alpha*|v| + beta*|omega| summed over the phase's steps."""
+    contact_steps: int
+    """Steps in contact during the phase."""
+
+
+@dataclass(frozen=True, eq=False)
+class SwitchingRun:
+    """A whole run with preference changes."""
+
+    result: DriveResult
+    """Trajectory and whole-run totals."""
+    phases: tuple[PhaseSummary, ...]
+    """One summary per schedule entry that started within the run."""
+
+
+def run_schedule(
+    world: World,
+    pset: ParetoSet,
+    schedule: Sequence[PreferenceChange],
+    steps: int,
+    *,
+    selector: Selector | None = None,
+    rules: ShuttleRules | None = None,
+    rng: np.random.Generator | None = None,
+    trajectory: str | Path | None = None,
+) -> SwitchingRun:
+    """Drive one pymunk chair for ``steps`` steps, switching policies as scheduled.
+
+    Raises:
+        SimError, SelectionError, ParetoSetError: as :class:`SwitchingDriver` says.
+    """
+    the_rules = ShuttleRules() if rules is None else rules
+    driver = SwitchingDriver(world, pset, schedule, selector)
+    result = drive(world, driver, steps, rng=rng, rules=the_rules, trajectory=trajectory)
+    traj = result.trajectory
+    ends = [change.at_step for change in schedule[1:]] + [result.steps]
+    phases = []
+    for change, selection, end in zip(schedule, driver.selections, ends, strict=True):
+        first, last = change.at_step, min(end, result.steps)
+        if first >= last:
+            break
+        # sample 0 is the start pose; sample k + 1 is the state after step k
+        rows = slice(first + 1, last + 1)
+        v, omega = traj.v[rows], traj.omega[rows]
+        phases.append(
+            PhaseSummary(
+                preference=dict(change.preference),
+                policy=selection.index,
+                first_step=first,
+                steps=last - first,
+                legs=int(traj.lap[last] - traj.lap[first]),
+                median_speed=float(np.median(v)),
+                power=float(np.sum(the_rules.alpha * np.abs(v) + the_rules.beta * np.abs(omega))),
+                contact_steps=int(np.count_nonzero(traj.contact[rows])),
+            )
+        )
+    return SwitchingRun(result=result, phases=tuple(phases))

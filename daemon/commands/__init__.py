@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from . import can, evolve, policies, sim, version
+from . import can, demo, evolve, policies, sim, version
 
 Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
 #: Registration functions, in the order ``paretochair --help`` lists them.
 COMMANDS: tuple[Register, ...] = (
     version.register,
+    demo.register,
     policies.register,
     evolve.register,
     sim.register,

@@ -113,3 +113,31 @@ def test_policy_for_another_laser_is_refused():
     other = dataclasses.replace(WORLD, laser=dataclasses.replace(WORLD.laser, segments=3))
     with pytest.raises(SimError, match="laser segments"):
         SwitchingDriver(other, pset, [PreferenceChange(0, SPEED)])
+
+
+def test_run_schedule_summarises_each_phase_and_they_add_up(tmp_path):
+    from paretochair.sim.switching import run_schedule
+
+    pset = _set()
+    schedule = [
+        PreferenceChange(0, SAVER),
+        PreferenceChange(100, SPEED),
+        PreferenceChange(250, SAVER),
+    ]
+    run = run_schedule(WORLD, pset, schedule, 400, trajectory=tmp_path / "t.csv")
+    assert [p.policy for p in run.phases] == [0, 3, 0]
+    assert [p.steps for p in run.phases] == [100, 150, 150]
+    assert sum(p.legs for p in run.phases) == run.result.laps
+    assert sum(p.contact_steps for p in run.phases) == run.result.contact_steps
+    assert sum(p.power for p in run.phases) == pytest.approx(run.result.power, rel=1e-12)
+    assert (tmp_path / "t.csv").exists()
+
+
+def test_run_schedule_stops_summaries_at_the_end_of_the_run():
+    from paretochair.sim.switching import run_schedule
+
+    run = run_schedule(
+        WORLD, _set(), [PreferenceChange(0, SAVER), PreferenceChange(500, SPEED)], 200
+    )
+    assert len(run.phases) == 1
+    assert run.phases[0].steps == 200

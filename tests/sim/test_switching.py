@@ -15,7 +15,7 @@ from paretochair.sim.drive import PolicyDriver, drive
 from paretochair.sim.errors import SimError
 from paretochair.sim.pymunk_backend import PymunkChair
 from paretochair.sim.shuttle import ShuttleRules, chair_limits, policy_spec
-from paretochair.sim.switching import PreferenceChange, SwitchingDriver
+from paretochair.sim.switching import PreferenceChange, SwitchingDriver, run_schedule
 from paretochair.sim.world import load_world
 
 WORLD = load_world("shuttle-run")
@@ -116,8 +116,6 @@ def test_policy_for_another_laser_is_refused():
 
 
 def test_run_schedule_summarises_each_phase_and_they_add_up(tmp_path):
-    from paretochair.sim.switching import run_schedule
-
     pset = _set()
     schedule = [
         PreferenceChange(0, SAVER),
@@ -134,8 +132,6 @@ def test_run_schedule_summarises_each_phase_and_they_add_up(tmp_path):
 
 
 def test_run_schedule_stops_summaries_at_the_end_of_the_run():
-    from paretochair.sim.switching import run_schedule
-
     run = run_schedule(
         WORLD, _set(), [PreferenceChange(0, SAVER), PreferenceChange(500, SPEED)], 200
     )

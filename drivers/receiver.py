@@ -191,6 +191,7 @@ class Receiver:
         codec: Codec | None = None,
         on_accept: AcceptCallback | None = None,
         clock: Callable[[], float] = time.monotonic,
+        listeners: Iterable[can.Listener] = (),
     ) -> None:
         """Start receiving from ``bus``.
 
@@ -200,7 +201,12 @@ class Receiver:
             codec: The protocol's codec (default: the shipped DBC).
             on_accept: Called in the reader thread with (message name, stamped value) for
                 every accepted frame; must be quick; its exceptions are counted, not raised.
-            clock: The monotonic clock that stamps frames (tests may pass their own).
+            clock: The monotonic clock that stamps frames (tests may pass their own; a
+                simulator passes its simulation clock, so ages and E2E time-outs are
+                measured in simulated time).
+            listeners: Further python-can listeners the same Notifier thread feeds every
+                received frame (e.g. a log writer). They must handle their own errors:
+                an exception from one counts as a receive error of this receiver.
 
         Raises:
             DriverConfigError: a bad message name or E2E setting, or the bus already has
@@ -246,7 +252,7 @@ class Receiver:
         self._listener = _Listener(self)
         try:
             self._notifier = can.Notifier(
-                raw_bus, [self._listener], timeout=self.config.poll_timeout_s
+                raw_bus, [self._listener, *listeners], timeout=self.config.poll_timeout_s
             )
         except ValueError as err:  # python-can: the bus already feeds an active Notifier
             raise DriverConfigError(f"cannot receive from {raw_bus.channel_info}: {err}") from err

@@ -150,11 +150,22 @@ class FrameWriter:
         """
         frame = self.encoder.encode(value, advance=False)
         name = self.encoder.codec.spec_for(value).name
+        result = self.send_frame(frame, name)
+        if result is SendResult.SENT:
+            self.encoder.advance(name)
+        return result
+
+    def send_frame(self, frame: can.Message, message: str) -> SendResult:
+        """Hand an already built frame to the bus with ``timeout=0``, counted under ``message``.
+
+        For frames built elsewhere from :attr:`encoder` (a simulator's fault injector
+        corrupts some, or holds a counter back) or not from the protocol at all (junk,
+        error frames). The encoder's counters are not touched.
+        """
         result = self._transmit(frame)
         self._last_result = result
         if result is SendResult.SENT:
-            self._sent[name] += 1
-            self.encoder.advance(name)
+            self._sent[message] += 1
         else:
             self._failed[result] += 1
         return result

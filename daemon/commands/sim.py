@@ -7,19 +7,36 @@ its own, e.g. ``run``, the same way):
   drives one pymunk chair with a scripted joystick user and writes its trajectory.
 - ``paretochair sim render --world W [--trajectory T.csv] -o OUT.png [--speed SPEED.png]``
   draws the course, and a trajectory coloured by speed; optionally speed over time.
+- ``paretochair sim run --world W --interface I --channel C [--speed real-time|F|max]
+  [--duration S | --steps N] [--fault SPEC ...] [--trajectory OUT.csv] [--log F.blf]``
+  puts the simulated chair on a CAN bus (:mod:`paretochair.sim.hil`) until the duration
+  is over or SIGINT / SIGTERM; SIGUSR1 holds the e-stop reset key, SIGUSR2 toggles the
+  e-stop. Prints a summary at exit.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
+import logging
+import math
+import signal
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from types import FrameType
 from typing import TypeAlias
 
 import numpy as np
 
+from ...drivers.bus import BusConfig
+from ...drivers.codec import Codec
 from ...sim.drive import JoystickDriver, drive
+from ...sim.faults import FAULT_KINDS, GRAMMAR, Fault, FaultSpecError, parse_fault
+from ...sim.hil import HilConfig, HilError, HilNode, fault_targets, parse_speed
 from ...sim.joystick import USERS, make_user
+from ...sim.motor import BatteryModel, MotorConfig
 from ...sim.render import render_course, render_speed
 from ...sim.trajectory import load_trajectory
 from ...sim.world import builtin_worlds, load_world
@@ -101,5 +118,157 @@ def run_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fault_arg(text: str) -> Fault:
+    try:
+        return parse_fault(text, fault_targets(_codec()))
+    except FaultSpecError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _speed_arg(text: str) -> float:
+    try:
+        return parse_speed(text)
+    except HilError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+@functools.cache
+def _codec() -> Codec:
+    return Codec()
+
+
+def register_run(group: SubParsers) -> None:
+    """Add ``sim run``."""
+    p = group.add_parser(
+        "run",
+        help="the simulated chair as a CAN node (HIL): the daemon cannot tell it from the chair",
+        description="Publish the simulated chair's e-stop, joystick, ranges, odometry, battery, "
+        "heartbeat and clock frames and apply the velocity commands received. Ends after "
+        "--duration / --steps or on SIGINT / SIGTERM; SIGUSR1 holds the e-stop reset key, "
+        "SIGUSR2 toggles the e-stop.",
+    )
+    _world_arg(p)
+    p.add_argument("--interface", default="socketcan", help="python-can interface")
+    p.add_argument("--channel", default="can0", help="channel, e.g. can0 or vcan0")
+    p.add_argument(
+        "--bitrate", type=int, default=BusConfig.bitrate, help="bit/s (not for socketcan)"
+    )
+    p.add_argument(
+        "--speed",
+        type=_speed_arg,
+        default=1.0,
+        help="real-time (default), a factor (2 = twice as fast), or max (unpaced)",
+    )
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--duration", type=float, help="simulated seconds to run")
+    length.add_argument("--steps", type=int, help="simulation steps to run (10 ms each)")
+    p.add_argument("--joystick", choices=USERS, default="none", help="scripted user")
+    p.add_argument("--seed", type=int, default=0, help="seed of the user, noise and faults")
+    p.add_argument(
+        "--command-timeout",
+        type=float,
+        default=MotorConfig.command_timeout,
+        help="seconds without a valid command before the motor ramps down (default 0.2)",
+    )
+    p.add_argument(
+        "--fault",
+        type=_fault_arg,
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help=f"inject a fault: {GRAMMAR} with KIND one of {', '.join(FAULT_KINDS)} "
+        "(see paretochair.sim.faults); repeatable",
+    )
+    p.add_argument("--estop", action="store_true", help="start with the e-stop pressed")
+    p.add_argument("--charging", action="store_true", help="start with the charger connected")
+    p.add_argument("--enable-button", action="store_true", help="hold the joystick's enable")
+    p.add_argument(
+        "--battery", type=float, default=BatteryModel.initial, help="initial charge, percent"
+    )
+    p.add_argument("--trajectory", default=None, help="write the trajectory to this CSV file")
+    p.add_argument("--log", default=None, help="log every frame to this .blf or .asc file")
+    p.set_defaults(handler=run_run)
+
+
+@contextlib.contextmanager
+def _signals(node: HilNode, stop: threading.Event, why: list[str]) -> Iterator[None]:
+    """SIGINT / SIGTERM stop the run; SIGUSR1 / SIGUSR2 act on the e-stop (main thread only).
+
+    The handlers only set events or queue requests: the node's loop acts on them.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_stop(signum: int, frame: FrameType | None) -> None:
+        why.append(signal.Signals(signum).name)
+        stop.set()
+
+    def on_reset(signum: int, frame: FrameType | None) -> None:
+        node.hold_estop_reset()
+
+    def on_estop(signum: int, frame: FrameType | None) -> None:
+        if node.estop_pressed:
+            node.release_estop()
+        else:
+            node.press_estop()
+
+    wanted = {
+        signal.SIGINT: on_stop,
+        signal.SIGTERM: on_stop,
+        signal.SIGUSR1: on_reset,
+        signal.SIGUSR2: on_estop,
+    }
+    previous = {s: signal.signal(s, h) for s, h in wanted.items()}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def run_run(args: argparse.Namespace) -> int:
+    """Run the HIL node; print the summary; write the trajectory if asked."""
+    world = load_world(args.world)
+    config = HilConfig(
+        joystick=args.joystick,
+        seed=args.seed,
+        speed=args.speed,
+        motor=MotorConfig(command_timeout=args.command_timeout),
+        battery=BatteryModel(initial=args.battery),
+        estop_pressed=args.estop,
+        charging=args.charging,
+        enable_button=args.enable_button,
+        faults=tuple(args.fault),
+    )
+    bus = BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    stop = threading.Event()
+    why: list[str] = []
+    with HilNode(world, bus, config, log_path=args.log) as node:
+        pace = "max" if math.isinf(args.speed) else f"{args.speed:g}x real time"
+        print(
+            f"running {world.name} on {args.interface} {args.channel}: step "
+            f"{node.dt * 1e3:g} ms, {pace}",
+            flush=True,
+        )
+        with _signals(node, stop, why):
+            node.run(steps=args.steps, duration=args.duration, stop=stop)
+        summary = node.summary(stopped_by=why[0] if why else None)
+        trajectory = node.trajectory()
+    for line in summary.lines():
+        print(line)
+    if args.trajectory is not None:
+        print(f"trajectory written to {trajectory.save(args.trajectory)}")
+    if args.log is not None:
+        print(f"frames logged to {args.log}")
+    return 0
+
+
 #: Registration functions of the ``sim`` sub-commands, in help order.
-SIM_COMMANDS: tuple[Callable[[SubParsers], None], ...] = (register_drive, register_render)
+SIM_COMMANDS: tuple[Callable[[SubParsers], None], ...] = (
+    register_drive,
+    register_render,
+    register_run,
+)

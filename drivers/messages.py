@@ -128,7 +128,7 @@ class RangeSegment:
     """One laser segment's minimum range."""
 
     index: int
-    """Segment index, 0 = leftmost."""
+    """Segment index, 0 = rightmost (clockwise-most), increasing counter-clockwise."""
     distance: float
     """Minimum range in metres (meaningless when not ``valid``)."""
     valid: bool

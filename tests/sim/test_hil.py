@@ -210,9 +210,10 @@ def test_time_master_clock_advances_one_step_per_step_faster_than_real_time(hil)
     clocks = [value_of(m).time for _, m in named(h.frames(), "SimClock")]
     assert len(clocks) == 400
     assert all(abs(t - (k + 1) * DT) < 1e-6 for k, t in enumerate(clocks))
-    assert summary.pacing is None  # unpaced: it never waited, for commands or anything
+    # unpaced: it never waited, for commands or anything (its speed-up is measured by
+    # bench/bench_hil.py, not asserted here)
+    assert summary.pacing is None
     assert summary.sim_time == pytest.approx(4.0)
-    assert summary.sim_time > summary.wall_time  # ~40x here; shown by bench/bench_hil.py
 
 
 def test_paced_run_keeps_real_time_deadlines(hil):

@@ -183,7 +183,8 @@ def render_speed(
         ax.set_ylabel("speed (m/s)")
         ax.set_xlim(float(t[0]), float(t[-1]))
         ax.set_title(title or f"{trajectory.world} — speed (red lines: goals reached)")
-        ax.legend(loc="upper right")
+        # below the axes, so it never hides the trace or the switch labels
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
         return _save(fig, out, dpi)
     finally:
         plt.close(fig)

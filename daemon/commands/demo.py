@@ -3,9 +3,10 @@
 Loads the Pareto set shipped with paretochair (evolved on the shuttle-run course), then
 drives the simulated chair (pymunk, physics-accurate) with the whole set running in a
 :class:`~paretochair.policies.bank.PolicyBank`, while a caregiver changes the preference
-three times — fast, frugal, balanced — like the paper's continuous run with policy
-changes (§4.4, Fig. 9). Prints what each phase's policy did and writes the trajectory,
-the course with the path coloured by speed, and the speed profile with the switches.
+three times — frugal, fast, balanced — like the paper's continuous run with policy
+changes from A (slow) to C (aggressive) to B (balanced) (§4.4, Fig. 9). Prints what
+each phase's policy did and writes the trajectory, the course with the path coloured by
+speed, and the speed profile with the switches.
 
 Until the daemon exists this is the most complete thing the project does end to end:
 set file (checksum, compatibility check) → selector → bumpless policy bank → chair.
@@ -26,9 +27,12 @@ from ...sim.world import load_world
 SHIPPED_SET = "sets/shuttle-run.json"
 
 #: The caregiver's three requests, in order: objective name -> target in [0, 1] (1 = best).
+#: The paper's order A -> C -> B. Without the daemon's safety envelope some hand-overs are
+#: not contact-free (e.g. "balanced" taking over from a chair the frugal policy parked
+#: facing a wall touches it for 2 steps); the demo reports contacts rather than hide them.
 PHASES: tuple[tuple[str, dict[str, float]], ...] = (
-    ("fast", {"laps": 1.0, "power": 0.0}),
     ("frugal", {"laps": 0.0, "power": 1.0}),
+    ("fast", {"laps": 1.0, "power": 0.0}),
     ("balanced", {"laps": 0.5, "power": 0.5}),
 )
 
@@ -86,6 +90,11 @@ def run(args: argparse.Namespace) -> int:
         f"{'total':9} {'':>6} {result.laps:>5} {'':>10} {result.power:>9.0f} "
         f"{result.contact_steps:>8}"
     )
+    if result.contact_steps:
+        print(
+            f"the chair touched an obstacle in {result.contact_steps} steps: policies alone "
+            "are not a safety guarantee; the daemon's safety envelope is"
+        )
     dt = world.control_period
     switches = [
         (p.first_step * dt, f"{name} (policy {p.policy})")

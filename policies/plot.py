@@ -331,7 +331,7 @@ def plot_history(
     ax_hv.set_ylabel(f"hypervolume (ref. {ref})")
     ax_share.set_ylabel("operator share")
     ax_share.set_xlabel("evaluations")
-    ax_share.set_ylim(0.0, 1.0)
+    ax_share.set_ylim(0.0, 1.05)  # headroom: a lone operator's share of 1 stays visible
     for ax in (ax_hv, ax_share):
         ax.grid(True, lw=0.4, alpha=0.5)
     if len(runs) > 1:

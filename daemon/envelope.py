@@ -230,8 +230,13 @@ class SafetyEnvelope:
 
     def _hold(self, stops: set[Stop], faults: set[str], why: str | None) -> EnvelopeResult:
         # the motor ramps down by itself; follow the measured motion so that driving
-        # resumes from what the chair really does
-        self._v, self._omega = self._last_odometry
+        # resumes from what the chair really does — within the caps: odometry is
+        # quantised (and may read a little over a cap), and a command that started from
+        # beyond a cap would be refused by the codec and turn into one more hold
+        v_m, w_m = self._last_odometry
+        env = self._env
+        self._v = min(max(v_m, -env.v_reverse_max), env.v_max)
+        self._omega = min(max(w_m, -env.omega_max), env.omega_max)
         self._a_v = self._a_omega = 0.0
         self._expect(0.0, 0.0, enabled=False)
         return EnvelopeResult(0.0, 0.0, True, frozenset(stops), why, frozenset(faults))

@@ -210,6 +210,23 @@ def test_holds_from_outside_hold_and_follow_the_measured_speed():
     assert res.v > 0.29
 
 
+@pytest.mark.safety("SR-CAP-01")
+def test_driving_resumes_within_the_caps_when_odometry_reads_over_one():
+    # odometry is quantised and the motor overshoots: a chair turning at the cap may read
+    # over it; the first command after a hold must still be one the codec accepts (a
+    # command beyond a cap is refused there and becomes one more hold)
+    env = envelope()
+    cap = math.radians(45)
+    over = (0.62, -(cap + 0.02))
+    env.apply(
+        tick(1.0, odometry=over), Motion(0.6, -cap, Source.JOYSTICK), frozenset({Stop.OBSTACLE})
+    )
+    res = env.apply(tick(1.02, odometry=over), Motion(0.6, -cap, Source.JOYSTICK), frozenset())
+    assert not res.hold
+    assert res.v <= 0.6
+    assert abs(res.omega) <= cap
+
+
 def wall(distance):
     """Every segment sees a wall ``distance`` ahead of the laser (a head-on wall)."""
     angles = [-72, -36, 0, 36, 72]

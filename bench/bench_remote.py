@@ -38,9 +38,9 @@ from tests.daemon.zenoh_helpers import free_port, loopback  # noqa: E402
 CHAIR = "c42"
 KEY = f"paretochair/{CHAIR}/preference/alice"
 PAYLOADS = {
-    "valid preference": b'{"target": {"laps": 0.8, "contacts": 1.0, "power": 0.2}, '
+    "valid preference": b'{"target": {"laps": 0.8, "power_per_lap": 0.2}, '
     b'"request_id": "r-0001"}',
-    "valid, with set_id": b'{"target": {"laps": 0.8, "contacts": 1.0, "power": 0.2}, '
+    "valid, with set_id": b'{"target": {"laps": 0.8, "power_per_lap": 0.2}, '
     b'"request_id": "r-0001", "set_id": "' + b"a" * 64 + b'"}',
     "not JSON": HOSTILE[0],
     "not UTF-8": HOSTILE[1],

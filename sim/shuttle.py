@@ -238,20 +238,26 @@ class ShuttleRules:
 #: The deployable formulation's rules: power P = P0 + 5|v| + k_v v^2 + 5|omega| per step with
 #: P0 = 1 and k_v = 25, so that energy per metre, P0/v + alpha + k_v v, is least at
 #: v* = sqrt(P0/k_v) = 0.2 m/s: slower chairs are dominated and parking pays P0 for nothing.
-#: The stopping rule reacts in 0.25 s (the simulated envelope's 50 ms period + the motor's
-#: 200 ms time-out; the chair's 20 ms + 200 ms is shorter) and keeps 0.10 m: the envelope's
-#: 5 cm margin plus its 5 cm hysteresis, so that a chair the rule accepts is never in the
-#: band where the envelope's zone stop holds it.
+#: The stopping rule is the daemon envelope's *slow-down* zone, not only its stop: a chair
+#: the rule accepts is one the envelope never needs to slow (else the evolved policies
+#: meet an envelope in the chair that brakes them near every block, and they stall there,
+#: issue #9 E1). It plans with the envelope's comfort deceleration, 0.5 m/s², reacts in
+#: 0.30 s (the envelope's comfort reaction: the command period + the time jerk-limited
+#: braking takes to build up, or a dead daemon's 200 ms motor time-out, here with the
+#: simulator's 50 ms period) and keeps 0.12 m straight ahead: the envelope's 2 cm
+#: inflation, 5 cm margin and 5 cm hysteresis. The footprint is grown by 7 cm (inflation +
+#: margin) for it, so that a reading beside the path, which the envelope's swept arc meets
+#: as soon as the chair turns a little toward it, counts too.
 DEPLOYABLE = ShuttleRules(
     idle_power=1.0,
     speed_power=25.0,
     turn_power=0.0,
     deployable=True,
     contacts_as_constraint=True,
-    stop_reaction=0.25,
-    stop_decel=2.0,
-    stop_margin=0.10,
-    stop_inflation=0.02,
+    stop_reaction=0.30,
+    stop_decel=0.5,
+    stop_margin=0.05,
+    stop_inflation=0.07,
 )
 
 

@@ -42,7 +42,7 @@ from ...sim.hil import HilConfig
 from ...sim.render import render_course, render_speed
 from ...sim.trajectory import Trajectory
 from ...sim.world import World, load_world
-from ..config import DaemonConfig, Preset, load_config
+from ..config import DaemonConfig, ModeSettings, Preset, load_config
 from ..contract import PreferencePayload
 from ..errors import DaemonError
 from ..limits import ClinicianLimits
@@ -53,12 +53,10 @@ from ..simulation import InProcessChair
 
 #: The shipped set (package data of ``paretochair.sim``).
 SHIPPED_SET = "sets/shuttle-run.json"
-#: The caregiver's three requests, in the paper's order A -> C -> B.
-PHASES: tuple[Preset, ...] = (
-    Preset(name="careful", target={"laps": 0.1, "contacts": 1.0, "power": 0.9}),
-    Preset(name="fast", target={"laps": 0.85, "contacts": 1.0, "power": 0.2}),
-    Preset(name="balanced", target={"laps": 0.6, "contacts": 1.0, "power": 0.45}),
-)
+#: The caregiver's three requests, in the paper's order A -> C -> B: the config's presets
+#: (``modes.presets``, careful, fast, balanced), so the demo asks what the chair's own
+#: profile button would.
+PHASES: tuple[Preset, ...] = ModeSettings().presets
 #: The person at the chair (simulated seconds): reset key, then the profile button twice.
 RESET_AT, RESET_HOLD = 0.3, 0.3
 PROFILE_PRESSES = (1.5, 3.5)

@@ -27,13 +27,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..arrays import FloatArray, SeedArray
+from ..arrays import FloatArray, IntArray, SeedArray
 from ..atomicfile import atomic_write
 from ..errors import EvolutionError
 from ..paretoset import QUANTILE_LEVELS, ParetoSet, Provenance
 from .config import RunConfig
 from .dominance import unique_nondominated
 from .engine import derived_uint64
+from .epsilon import epsilon_set
 from .executors import Executor
 from .problem import Problem
 from .records import INITIAL, Offspring
@@ -142,6 +143,24 @@ def evaluate_trials(problem: Problem, genomes: FloatArray, seeds: SeedArray) -> 
     ev = problem.evaluate(np.repeat(genomes, n, axis=0), np.tile(seeds, a))
     m, c = len(problem.objectives), len(problem.constraints)
     return trial_stats(ev.values.reshape(a, n, m), ev.violations.reshape(a, n, c))
+
+
+def noise_epsilon(stats: TrialStats, rows: IntArray) -> FloatArray | None:
+    """The additive ε of a noisy problem's final set: twice the standard error of a mean.
+
+    Per objective, twice the median (over ``rows``, the non-dominated candidates) of
+    sd / sqrt(n) over the n re-evaluation trials: two policies closer than that are not
+    told apart by the re-evaluation, so keeping both would keep noise (DESIGN.md §3,
+    issue #12 item 8). Fixed before the final set is chosen, from the same trials; None
+    when nothing varies (a noise-free problem: its own resolution, if any, applies).
+    """
+    if len(rows) == 0 or stats.trials < 2:
+        return None
+    se = np.median(stats.spread[rows], axis=0) / np.sqrt(stats.trials)
+    if not np.all(se > 0):
+        return None
+    eps: FloatArray = 2.0 * se
+    return eps
 
 
 def shared_seeds(seed: int, purpose: int, count: int) -> SeedArray:
@@ -365,6 +384,11 @@ def out_of_sample_set(
     keep = unique_nondominated(
         stats.means * signs, stats.violations.sum(axis=1), config.duplicate_tolerance
     )
+    epsilon = noise_epsilon(stats, keep) if config.epsilon_scale > 0 else None
+    if epsilon is not None:
+        keep = keep[
+            epsilon_set(stats.means[keep] * signs, stats.violations[keep].sum(axis=1), epsilon)
+        ]
     if config.max_policies is not None:
         keep = keep[
             thin(
@@ -379,6 +403,7 @@ def out_of_sample_set(
     gap = in_values[cand[keep]] - stats.means[keep]
     extra: dict[str, Any] = {
         "reevaluations": stats.trials,
+        "epsilon": None if epsilon is None else epsilon.tolist(),
         "out_of_sample": {
             "trials": stats.trials,
             "in_sample_values": in_values[cand[keep]].tolist(),

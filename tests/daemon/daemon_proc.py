@@ -314,8 +314,8 @@ def command_timing(
 # --------------------------------------------------------------------------- the flood
 
 #: The preference in force before the flood, and the last valid one sent after it.
-BEFORE = {"laps": 0.25, "contacts": 1.0, "power": 0.75}
-FINAL = {"laps": 0.9, "contacts": 1.0, "power": 0.1}
+BEFORE = {"laps": 0.25, "power_per_lap": 0.75}
+FINAL = {"laps": 0.9, "power_per_lap": 0.1}
 #: Lateness beyond which a command counts as a deadline miss (the config's loop.deadline).
 DEADLINE = 0.005
 

@@ -39,9 +39,9 @@ LIMITS = {
     "dead_band_min": 5.0,
 }
 PRESETS = [
-    {"name": "careful", "target": {"laps": 0.1, "contacts": 1.0, "power": 0.9}},
-    {"name": "fast", "target": {"laps": 0.85, "contacts": 1.0, "power": 0.2}},
-    {"name": "balanced", "target": {"laps": 0.6, "contacts": 1.0, "power": 0.45}},
+    {"name": "careful", "target": {"laps": 0.1, "power_per_lap": 0.9}},
+    {"name": "fast", "target": {"laps": 0.85, "power_per_lap": 0.2}},
+    {"name": "balanced", "target": {"laps": 0.6, "power_per_lap": 0.45}},
 ]
 
 

@@ -25,8 +25,8 @@ from paretochair.policies.selector import get_selector
 from .memport import shipped_set
 from .zenoh_helpers import CHAIR, ChairProcess, caregiver_cli, chair_process, free_port, loopback
 
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
-FRUGAL = {"laps": 0.0, "contacts": 1.0, "power": 1.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
+FRUGAL = {"laps": 0.0, "power_per_lap": 1.0}
 
 
 def _pick(target: dict[str, float]) -> int:
@@ -48,8 +48,8 @@ def client(chair) -> Iterator[CaregiverClient]:
 
 
 def test_set_returns_once_the_status_shows_it_in_force(client):
-    done = client.set_preference({"laps": 0.7, "contacts": 1.0, "power": 0.3})
-    assert done.status.target == {"laps": 0.7, "contacts": 1.0, "power": 0.3}
+    done = client.set_preference({"laps": 0.7, "power_per_lap": 0.3})
+    assert done.status.target == {"laps": 0.7, "power_per_lap": 0.3}
     last = done.status.last_request
     assert last is not None
     assert (last.request_id, last.accepted, last.user) == (done.request_id, True, "alice")
@@ -58,7 +58,7 @@ def test_set_returns_once_the_status_shows_it_in_force(client):
 
 def test_a_refused_preference_reports_the_chairs_reason(client):
     with pytest.raises(RequestRefusedError, match="missing objective"):
-        client.set_preference({"laps": 1.0, "contacts": 1.0})
+        client.set_preference({"laps": 1.0})
     with pytest.raises(RequestRefusedError, match="unknown objective 'comfort'"):
         client.set_preference({**FAST, "comfort": 0.5})
     with pytest.raises(RequestRefusedError, match="clinician's limits exclude"):
@@ -69,7 +69,7 @@ def test_a_refused_preference_reports_the_chairs_reason(client):
 
 def test_an_invalid_target_is_refused_before_sending(client):
     with pytest.raises(RequestInvalidError, match=r"target.laps: Input should be less than"):
-        client.set_preference({"laps": 1.5, "contacts": 1.0, "power": 0.0})
+        client.set_preference({"laps": 1.5, "power_per_lap": 0.0})
     with pytest.raises(RequestInvalidError, match="laps: 'fast' is not a number"):
         parse_assignments(["laps=fast"])
 
@@ -127,7 +127,7 @@ def test_nothing_listening_is_offline():
 
 def test_cli_set_status_watch_policies(chair, tmp_path):
     base = ["--chair", CHAIR, "--connect", chair.endpoint, "--user", "cli"]
-    done = caregiver_cli("set", "laps=0.6", "contacts=1", "power=0.4", *base)
+    done = caregiver_cli("set", "laps=0.6", "power_per_lap=0.4", *base)
     assert done.returncode == 0, done.stderr
     assert "in force" in done.stdout
     status = caregiver_cli("status", *base)
@@ -141,7 +141,7 @@ def test_cli_set_status_watch_policies(chair, tmp_path):
     assert len(watch.stdout.splitlines()) == 3
     png = tmp_path / "front.png"
     table = caregiver_cli(
-        "policies", "--target", "laps=1", "contacts=1", "power=0", "--plot", str(png), *base
+        "policies", "--target", "laps=1", "power_per_lap=0", "--plot", str(png), *base
     )
     assert table.returncode == 0, table.stderr
     lines = table.stdout.splitlines()
@@ -153,10 +153,10 @@ def test_cli_set_status_watch_policies(chair, tmp_path):
 
 def test_cli_exit_codes(chair, capsys):
     base = ["--chair", CHAIR, "--connect", chair.endpoint, "--timeout", "2"]
-    refused = caregiver_cli("set", "laps=1", "contacts=1", *base)
+    refused = caregiver_cli("set", "laps=1", *base)
     assert refused.returncode == EXIT_REFUSED
-    assert "missing objective(s) power" in refused.stderr
-    assert main(["caregiver", "set", "laps=2", "contacts=1", "power=0", *base]) == EXIT_USAGE
+    assert "missing objective(s) power_per_lap" in refused.stderr
+    assert main(["caregiver", "set", "laps=2", "power_per_lap=0", *base]) == EXIT_USAGE
     assert "Input should be less than or equal to 1" in capsys.readouterr().err
     offline = ["--chair", CHAIR, "--connect", loopback(free_port()), "--timeout", "1"]
     assert main(["caregiver", "status", *offline]) == EXIT_OFFLINE

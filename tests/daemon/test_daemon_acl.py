@@ -64,7 +64,7 @@ def _cli(daemon: DaemonProcess, secrets: Path, user: str, password: str, *args: 
 
 def test_a_named_user_sets_her_preference(secured):
     daemon, secrets = secured
-    done = _cli(daemon, secrets, "alice", "alice", "set", "laps=0.8", "contacts=1", "power=0.2")
+    done = _cli(daemon, secrets, "alice", "alice", "set", "laps=0.8", "power_per_lap=0.2")
     assert done.returncode == EXIT_OK, done.stdout + done.stderr
 
 
@@ -72,7 +72,7 @@ def test_a_viewer_reads_but_cannot_set(secured):
     daemon, secrets = secured
     status = _cli(daemon, secrets, "bob", "bob", "status")
     assert status.returncode == EXIT_OK, status.stdout + status.stderr
-    done = _cli(daemon, secrets, "bob", "bob", "set", "laps=0.1", "contacts=1", "power=0.9")
+    done = _cli(daemon, secrets, "bob", "bob", "set", "laps=0.1", "power_per_lap=0.9")
     assert done.returncode == EXIT_UNCONFIRMED, done.stdout + done.stderr
 
 
@@ -81,7 +81,7 @@ def test_a_viewer_reads_but_cannot_set(secured):
 )
 def test_a_wrong_password_or_an_unknown_user_never_gets_in(secured, user, password):
     daemon, secrets = secured
-    done = _cli(daemon, secrets, user, password, "set", "laps=1", "contacts=1", "power=0")
+    done = _cli(daemon, secrets, user, password, "set", "laps=1", "power_per_lap=0")
     assert done.returncode == EXIT_LOGIN, done.stdout + done.stderr
 
 
@@ -91,7 +91,7 @@ def test_a_user_cannot_write_another_users_keys(secured):
     with zenoh.open(config) as session:
         statuses = StatusCollector(session)
         before = statuses.next(timeout=30)
-        body = {"target": {"laps": 1.0, "contacts": 1.0, "power": 0.0}, "request_id": "theft"}
+        body = {"target": {"laps": 1.0, "power_per_lap": 0.0}, "request_id": "theft"}
         session.put(f"paretochair/{CHAIR}/preference/bob", json.dumps(body))
         mode = {"mode": "standby", "request_id": "m"}
         session.put(f"paretochair/{CHAIR}/mode/bob", json.dumps(mode))

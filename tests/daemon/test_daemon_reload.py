@@ -155,7 +155,7 @@ def test_a_good_set_is_swapped_in_only_at_standstill(reloading):
 @pytest.mark.safety("SR-RELOAD-01")
 def test_after_the_swap_a_preference_for_the_old_set_is_refused(reloading):
     r = reloading
-    target = {"laps": 0.6, "contacts": 1.0, "power": 0.45}
+    target = {"laps": 0.6, "power_per_lap": 0.45}
     r.session.put(PREF, json.dumps({"target": target, "request_id": "old", "set_id": r.set_a}))
     status = r.statuses.wait_for(lambda s: (s["last_request"] or {}).get("request_id") == "old")
     assert status["last_request"]["accepted"] is False

@@ -32,7 +32,7 @@ from .rig import write_config
 from .ticks import config, limits, timing
 from .zenoh_helpers import free_port, loopback
 
-TARGET = {"laps": 0.8, "contacts": 1.0, "power": 0.2}
+TARGET = {"laps": 0.8, "power_per_lap": 0.2}
 
 
 def _with(**changes: object) -> DaemonConfig:

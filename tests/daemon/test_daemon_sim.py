@@ -292,10 +292,10 @@ def prefer(r, t, target, rid):
 
 
 PRESET = {
-    "careful": {"laps": 0.1, "contacts": 1.0, "power": 0.9},
-    "fast": {"laps": 0.85, "contacts": 1.0, "power": 0.2},
-    "balanced": {"laps": 0.6, "contacts": 1.0, "power": 0.45},
-    "frugal": {"laps": 0.0, "contacts": 1.0, "power": 1.0},
+    "careful": {"laps": 0.1, "power_per_lap": 0.9},
+    "fast": {"laps": 0.85, "power_per_lap": 0.2},
+    "balanced": {"laps": 0.6, "power_per_lap": 0.45},
+    "frugal": {"laps": 0.0, "power_per_lap": 1.0},
 }
 
 

@@ -38,7 +38,7 @@ from .zenoh_helpers import (
 
 PREF = f"paretochair/{CHAIR}/preference/alice"
 MODE = f"paretochair/{CHAIR}/mode/alice"
-FRUGAL = {"laps": 0.0, "contacts": 1.0, "power": 1.0}
+FRUGAL = {"laps": 0.0, "power_per_lap": 1.0}
 STATUS_KEYS = {
     "contract", "chair_id", "seq", "boot_id", "time", "set_id", "mode", "policy", "target",
     "last_request", "v", "omega", "stop_reason", "stop_reasons", "limited_by", "faults",
@@ -141,8 +141,8 @@ def test_policies_lists_the_front_with_the_clinicians_exclusion(daemon, app):
 @pytest.mark.parametrize(
     "parameter",
     [
-        '{"laps":1,"contacts":1,"power":0.3}',
-        "%7B%22laps%22%3A1%2C%22contacts%22%3A1%2C%22power%22%3A0.3%7D",
+        '{"laps":1,"power_per_lap":0.3}',
+        "%7B%22laps%22%3A1%2C%22power_per_lap%22%3A0.3%7D",
     ],
     ids=["raw", "percent-encoded"],
 )
@@ -152,7 +152,7 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(daemon, app
     (reply,) = list(session.get(f"paretochair/{CHAIR}/policies?target={parameter}", timeout=5))
     assert reply.ok is not None
     selected = PoliciesReply.model_validate_json(reply.ok.payload.to_bytes()).selected
-    assert selected == pick({"laps": 1, "contacts": 1, "power": 0.3})
+    assert selected == pick({"laps": 1, "power_per_lap": 0.3})
     after = statuses.next()
     assert (after["target"], after["policy"]) == (before["target"], before["policy"])
 
@@ -169,10 +169,10 @@ def test_policies_refuses_a_target_the_limits_exclude(daemon, app):
 @pytest.mark.parametrize(
     ("parameter", "reason"),
     [
-        ('{"laps":2,"contacts":1,"power":1}', "target.laps: Input should be less than or equal"),
-        ('{"laps":NaN,"contacts":1,"power":1}', "target.laps"),
+        ('{"laps":2,"power_per_lap":1}', "target.laps: Input should be less than or equal"),
+        ('{"laps":NaN,"power_per_lap":1}', "target.laps"),
         ("laps=1", "target: not JSON"),
-        ('{"laps":1,"contacts":1}', "missing objective(s)"),
+        ('{"laps":1}', "missing objective(s)"),
     ],
     ids=["range", "nan", "not-json", "missing-objective"],
 )
@@ -196,7 +196,7 @@ def test_no_other_session_can_speak_as_the_chair(daemon, app):
 
 def test_a_preference_comes_into_force_and_the_status_confirms_it(daemon, app):
     session, statuses = app
-    target = {"laps": 0.8, "contacts": 1.0, "power": 0.2}
+    target = {"laps": 0.8, "power_per_lap": 0.2}
     _put(session, PREF, {"target": target, "request_id": "p1", "set_id": shipped_set()[1]})
     status = statuses.wait_for(lambda s: _request(s, "p1") and s["target"] == target)
     assert status["last_request"] == {
@@ -210,7 +210,7 @@ def test_a_preference_comes_into_force_and_the_status_confirms_it(daemon, app):
 
 
 def _pref(laps: float, request_id: str = "bad", **extra: Any) -> bytes:
-    body = {"target": {"laps": laps, "contacts": 1, "power": 1}, "request_id": request_id}
+    body = {"target": {"laps": laps, "power_per_lap": 1}, "request_id": request_id}
     return json.dumps({**body, **extra}).encode()
 
 
@@ -218,19 +218,19 @@ REFUSED = [
     pytest.param(b"not json at all", "payload: (top level): Invalid JSON", id="not-json"),
     pytest.param(b"\xff\xfe{}", "payload: not UTF-8", id="not-utf8"),
     pytest.param(
-        b'{"target": {"laps": NaN, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": NaN, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps",
         id="nan",
     ),
     pytest.param(
-        b'{"target": {"laps": Infinity, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": Infinity, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps",
         id="infinity",
     ),
     pytest.param(_pref(1.5), "target.laps: Input should be less than or equal to 1", id="range"),
     pytest.param(_pref(-0.1), "target.laps: Input should be greater than or equal to 0", id="neg"),
     pytest.param(
-        b'{"target": {"laps": "1", "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": "1", "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be a valid number",
         id="wrong-type",
     ),
@@ -238,18 +238,18 @@ REFUSED = [
     pytest.param(b'{"target": {"laps": 1}}', "request_id: Field required", id="missing-field"),
     pytest.param(_pref(1.0, pad="x" * MAX_PAYLOAD_BYTES), "over the limit of 4096", id="oversize"),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "a", "request_id": "b"}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "a", "request_id": "b"}',
         "duplicate key 'request_id'",
         id="duplicate-key",
     ),
     pytest.param(
-        json.dumps({"target": {"laps": 1, "contacts": 1}, "request_id": "a"}).encode(),
+        json.dumps({"target": {"laps": 1}, "request_id": "a"}).encode(),
         "missing objective(s) ['power']",
         id="missing-objective",
     ),
     pytest.param(
         json.dumps(
-            {"target": {"laps": 1, "contacts": 1, "power": 1, "comfort": 1}, "request_id": "a"}
+            {"target": {"laps": 1, "power_per_lap": 1, "comfort": 1}, "request_id": "a"}
         ).encode(),
         "unknown objective(s) ['comfort']",
         id="unknown-objective",
@@ -310,10 +310,10 @@ def test_a_key_whose_user_is_not_a_name_is_refused(daemon, app):
 
 def test_the_caregiver_client_sets_the_preference_on_the_real_daemon(daemon):
     common = ["--chair", CHAIR, "--connect", daemon.endpoint, "--user", "carer"]
-    done = caregiver_cli("set", "laps=0.25", "contacts=1", "power=0.75", *common)
+    done = caregiver_cli("set", "laps=0.25", "power_per_lap=0.75", *common)
     assert done.returncode == EXIT_OK, done.stdout + done.stderr
     assert "in force" in done.stdout
-    refused = caregiver_cli("set", "laps=0", "contacts=1", "power=1", *common)
+    refused = caregiver_cli("set", "laps=0", "power_per_lap=1", *common)
     assert refused.returncode == EXIT_REFUSED, refused.stdout + refused.stderr
     assert f"policy {EXCLUDED} is excluded" in refused.stderr
 
@@ -425,7 +425,7 @@ def test_the_manual_only_fallback_publishes_its_status_and_refuses_requests(manu
         assert first["set_id"] is None
         assert first["policy"] is None
         assert "no_policy" in first["faults"]
-        _put(session, PREF, {"target": {"laps": 1, "contacts": 1, "power": 0}, "request_id": "m"})
+        _put(session, PREF, {"target": {"laps": 1, "power_per_lap": 0}, "request_id": "m"})
         status = statuses.wait_for(lambda s: _request(s, "m"))
         assert status["last_request"]["accepted"] is False
         assert status["last_request"]["reason"] == MANUAL_ONLY

@@ -25,7 +25,7 @@ from .zenoh_helpers import CHAIR, StatusCollector, free_port, loopback, plain_co
 
 PREF = f"paretochair/{CHAIR}/preference/alice"
 MODE = f"paretochair/{CHAIR}/mode/alice"
-FRUGAL = {"laps": 0.0, "contacts": 1.0, "power": 1.0}
+FRUGAL = {"laps": 0.0, "power_per_lap": 1.0}
 
 
 @dataclass
@@ -62,7 +62,7 @@ def rig() -> Iterator[Rig]:
 def _preference(laps: float, contacts: float, power: float, request_id: str) -> str:
     return json.dumps(
         {
-            "target": {"laps": laps, "contacts": contacts, "power": power},
+            "target": {"laps": laps, "power_per_lap": power},
             "request_id": request_id,
         }
     )
@@ -71,7 +71,7 @@ def _preference(laps: float, contacts: float, power: float, request_id: str) -> 
 def test_a_valid_preference_comes_into_force_and_is_confirmed(rig):
     rig.put(PREF, _preference(1.0, 1.0, 0.0, "r1"))
     status = rig.status.wait_for(
-        lambda s: s["target"] == {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+        lambda s: s["target"] == {"laps": 1.0, "power_per_lap": 0.0}
     )
     assert status["last_request"] == {
         "kind": "preference",
@@ -80,7 +80,7 @@ def test_a_valid_preference_comes_into_force_and_is_confirmed(rig):
         "accepted": True,
         "reason": None,
     }
-    assert status["policy"] == rig.port._pick({"laps": 1.0, "contacts": 1.0, "power": 0.0})
+    assert status["policy"] == rig.port._pick({"laps": 1.0, "power_per_lap": 0.0})
     StatusPayload.model_validate_json(rig.status.raw[-1])  # the wire form is the contract's
     assert rig.port.audit[-1] == (
         "preference",
@@ -91,7 +91,7 @@ def test_a_valid_preference_comes_into_force_and_is_confirmed(rig):
 def test_the_origin_names_the_session_an_app_declares(rig):
     settings = ClientSettings(connect=[rig.link.settings.listen[0]])
     with CaregiverClient(settings, CHAIR, user="carer") as client:
-        client.set_preference({"laps": 0.4, "contacts": 1.0, "power": 0.6})
+        client.set_preference({"laps": 0.4, "power_per_lap": 0.6})
         zid = str(client._require_session().zid())
     event, fields = rig.port.audit[-1]
     assert (event, fields["user"], fields["origin"]) == (
@@ -110,7 +110,7 @@ def test_a_long_open_client_compares_with_a_fresh_status(rig):
         time.sleep(0.3)  # statuses from before the refusal pile up in the client's buffer
         rig.put(PREF, b"garbage")  # refused, on alice's key, while the client buffers
         rig.status.wait_for(lambda s: s["rejected"] == 1)
-        done = client.set_preference({"laps": 0.45, "contacts": 1.0, "power": 0.55})
+        done = client.set_preference({"laps": 0.45, "power_per_lap": 0.55})
     assert done.status.rejected == 1
 
 
@@ -118,65 +118,65 @@ REFUSED = [
     pytest.param(b"not json", "Invalid JSON", id="not-json"),
     pytest.param(b"\xff\xfe{}", "not UTF-8", id="not-utf8"),
     pytest.param(
-        b'{"target": {"laps": NaN, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": NaN, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be a finite number",
         id="nan",
     ),
     pytest.param(
-        b'{"target": {"laps": -Infinity, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": -Infinity, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be a finite number",
         id="infinity",
     ),
     pytest.param(
-        b'{"target": {"laps": 1.01, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": 1.01, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be less than or equal to 1",
         id="above-1",
     ),
     pytest.param(
-        b'{"target": {"laps": -0.5, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": -0.5, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be greater than or equal to 0",
         id="below-0",
     ),
     pytest.param(
-        b'{"target": {"laps": "1", "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": "1", "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be a valid number",
         id="string-number",
     ),
     pytest.param(
-        b'{"target": {"laps": true, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": true, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be a valid number",
         id="bool",
     ),
     pytest.param(b'{"target": [1, 1, 1], "request_id": "a"}', "target: Input should be", id="list"),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}}',
         "request_id: Field required",
         id="no-id",
     ),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": 7}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": 7}',
         "request_id: Input should be a valid string",
         id="id-type",
     ),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "a", "speed": 9}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "a", "speed": 9}',
         "speed: unknown key",
         id="extra-key",
     ),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "a", "set_id": "abc"}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "a", "set_id": "abc"}',
         "set_id: String should match pattern",
         id="set-id-shape",
     ),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "a", "pad": "'
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "a", "pad": "'
         + b"x" * MAX_PAYLOAD_BYTES
         + b'"}',
         "over the limit of 4096",
         id="oversize",
     ),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "a", "request_id": "b"}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "a", "request_id": "b"}',
         "duplicate key 'request_id'",
         id="duplicate-key",
     ),
@@ -199,21 +199,21 @@ def test_a_refused_payload_changes_nothing_is_counted_and_named(rig, payload, re
 @pytest.mark.parametrize(
     ("target", "extra", "reason"),
     [
-        pytest.param({"laps": 1, "contacts": 1}, {}, "missing objective(s) power", id="missing"),
+        pytest.param({"laps": 1}, {}, "missing objective(s) power_per_lap", id="missing"),
         pytest.param(
-            {"laps": 1, "contacts": 1, "power": 1, "comfort": 1},
+            {"laps": 1, "power_per_lap": 1, "comfort": 1},
             {},
             "unknown objective 'comfort'",
             id="unknown",
         ),
         pytest.param(
-            {"laps": 1, "contacts": 1, "power": 1},
+            {"laps": 1, "power_per_lap": 1},
             {"set_id": "0" * 64},
             "is not the loaded set",
             id="other-set",
         ),
         pytest.param(
-            {"laps": 0.0, "contacts": 1, "power": 1.0},
+            {"laps": 0.0, "power_per_lap": 1.0},
             {},
             "the clinician's limits exclude",
             id="excluded-policy",
@@ -295,8 +295,8 @@ def test_policies_queryable_lists_the_front(rig):
 @pytest.mark.parametrize(
     "parameter",
     [
-        '{"laps":1,"contacts":1,"power":0.3}',
-        "%7B%22laps%22%3A1%2C%22contacts%22%3A1%2C%22power%22%3A0.3%7D",
+        '{"laps":1,"power_per_lap":0.3}',
+        "%7B%22laps%22%3A1%2C%22power_per_lap%22%3A0.3%7D",
     ],
     ids=["raw", "percent-encoded"],
 )
@@ -305,7 +305,7 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(rig, parame
     (reply,) = rig.get(f"paretochair/{CHAIR}/policies?target={parameter}")
     assert reply.ok is not None
     picked = PoliciesReply.model_validate_json(reply.ok.payload.to_bytes()).selected
-    assert picked == rig.port._pick({"laps": 1, "contacts": 1, "power": 0.3})
+    assert picked == rig.port._pick({"laps": 1, "power_per_lap": 0.3})
     after = rig.status.next()
     assert (after["target"], after["policy"]) == (before["target"], before["policy"])
 
@@ -314,13 +314,13 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(rig, parame
     ("parameter", "reason"),
     [
         (
-            '{"laps":2,"contacts":1,"power":1}',
+            '{"laps":2,"power_per_lap":1}',
             "target.laps: Input should be less than or equal to 1",
         ),
-        ('{"laps":NaN,"contacts":1,"power":1}', "target.laps: Input should be a finite number"),
+        ('{"laps":NaN,"power_per_lap":1}', "target.laps: Input should be a finite number"),
         ("laps=1", "target: not JSON"),
-        ('{"laps":1,"contacts":1}', "missing objective(s) power"),
-        ('{"laps":0,"contacts":1,"power":1}', "the clinician's limits exclude"),
+        ('{"laps":1}', "missing objective(s) power_per_lap"),
+        ('{"laps":0,"power_per_lap":1}', "the clinician's limits exclude"),
     ],
 )
 def test_policies_refuses_a_bad_target_with_a_reason(rig, parameter, reason):
@@ -392,7 +392,7 @@ def test_a_port_that_raises_does_not_stop_the_link():
 
 def test_the_validators_on_their_own():
     kind, user, payload = parse_request(
-        CHAIR, PREF, b'{"target": {"laps": 0.5, "contacts": 1, "power": 1}, "request_id": "a"}'
+        CHAIR, PREF, b'{"target": {"laps": 0.5, "power_per_lap": 1}, "request_id": "a"}'
     )
     assert (kind, user, payload.request_id) == ("preference", "alice", "a")
     with pytest.raises(ValueError, match="not a request key"):

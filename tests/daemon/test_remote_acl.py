@@ -35,7 +35,7 @@ from .zenoh_helpers import (
 )
 
 ACCOUNTS = {"alice": "alice-pw", "bob": "bob-pw", "carol": "carol-pw"}
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def test_a_viewer_reads_but_cannot_set(chair, secrets):
         assert bob.status().chair_id == CHAIR
         assert len(bob.policies().policies) == 32
         with pytest.raises(NotConfirmedError, match="may not be allowed to write"):
-            bob.set_preference({"laps": 0.1, "contacts": 1.0, "power": 0.9}, timeout=2.0)
+            bob.set_preference({"laps": 0.1, "power_per_lap": 0.9}, timeout=2.0)
         with pytest.raises(NotConfirmedError):
             bob.set_mode("standby", timeout=2.0)
 
@@ -143,7 +143,7 @@ def test_a_user_cannot_write_another_users_keys(secrets):
     ):
         statuses = StatusCollector(alice)
         statuses.next()
-        body = {"target": {"laps": 0.3, "contacts": 1.0, "power": 0.7}, "request_id": "as-bob"}
+        body = {"target": {"laps": 0.3, "power_per_lap": 0.7}, "request_id": "as-bob"}
         alice.put(f"paretochair/{CHAIR}/preference/bob", json.dumps(body))
         alice.put(
             f"paretochair/{CHAIR}/mode/bob", json.dumps({"mode": "standby", "request_id": "m"})
@@ -162,10 +162,10 @@ def test_a_user_cannot_write_another_users_keys(secrets):
 
 def test_cli_exit_codes_with_authentication(chair, secrets):
     base = ["--chair", CHAIR, "--connect", chair.endpoint, "--timeout", "2"]
-    alice = caregiver_cli("set", "laps=0.5", "contacts=1", "power=0.5", *base, "--user", "alice",
+    alice = caregiver_cli("set", "laps=0.5", "power_per_lap=0.5", *base, "--user", "alice",
                  "--password-file", str(secrets / "alice.pw"))  # fmt: skip
     assert alice.returncode == EXIT_OK, alice.stderr
-    bob = caregiver_cli("set", "laps=0.5", "contacts=1", "power=0.5", *base, "--user", "bob",
+    bob = caregiver_cli("set", "laps=0.5", "power_per_lap=0.5", *base, "--user", "bob",
                "--password-file", str(secrets / "bob.pw"))  # fmt: skip
     assert bob.returncode == EXIT_UNCONFIRMED
     assert "the ACL drops it silently" in bob.stderr

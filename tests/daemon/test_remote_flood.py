@@ -18,8 +18,8 @@ from paretochair.daemon.zenoh_config import ZenohSettings
 from .memport import LoopThread, MemoryPort
 from .zenoh_helpers import CHAIR, StatusCollector, free_port, loopback, plain_config, run_module
 
-BEFORE = {"laps": 0.25, "contacts": 1.0, "power": 0.75}
-FINAL = {"laps": 0.9, "contacts": 1.0, "power": 0.1}
+BEFORE = {"laps": 0.25, "power_per_lap": 0.75}
+FINAL = {"laps": 0.9, "power_per_lap": 0.1}
 
 
 def _flood(endpoint: str, *extra: str) -> dict[str, float]:

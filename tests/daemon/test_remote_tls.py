@@ -102,7 +102,7 @@ def _client(
 
 def test_mtls_with_the_pinned_name_sets_the_preference(chair, pki):
     with _client(pki, chair.endpoint) as alice:
-        done = alice.set_preference({"laps": 1.0, "contacts": 1.0, "power": 0.0})
+        done = alice.set_preference({"laps": 1.0, "power_per_lap": 0.0})
     assert done.status.last_request is not None
     assert done.status.last_request.user == "alice"
 

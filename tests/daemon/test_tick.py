@@ -102,8 +102,8 @@ def test_an_excluded_policy_is_never_selected():
     t = timing(cfg)
     lim = limits(policies={"set_sha256": SET.sha256, "allowed": [11, 14]})
     runner = build_runner(SET.pset, SET.sha256, cfg, lim, t)
-    assert runner.select({"laps": 0.1, "contacts": 1.0, "power": 0.9}) == 11
-    refusal = runner.select({"laps": 0.85, "contacts": 1.0, "power": 0.2})
+    assert runner.select({"laps": 0.1, "power_per_lap": 0.9}) == 11
+    refusal = runner.select({"laps": 0.85, "power_per_lap": 0.2})
     assert refusal == "policy 22 is excluded by the clinician's limits"
 
 

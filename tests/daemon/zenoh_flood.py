@@ -24,11 +24,11 @@ from paretochair.daemon.zenoh_config import ClientSettings, client_config
 HOSTILE: tuple[bytes, ...] = (
     b"not json at all",
     b"\xff\xfe\x00garbage",
-    b'{"target": {"laps": NaN, "contacts": 1, "power": 1}, "request_id": "nan"}',
-    b'{"target": {"laps": Infinity, "contacts": 1, "power": 1}, "request_id": "inf"}',
-    b'{"target": {"laps": 1.5, "contacts": 1, "power": 1}, "request_id": "range"}',
-    b'{"target": {"laps": "fast", "contacts": 1, "power": 1}, "request_id": "type"}',
-    b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "x", "extra": 1}',
+    b'{"target": {"laps": NaN, "power_per_lap": 1}, "request_id": "nan"}',
+    b'{"target": {"laps": Infinity, "power_per_lap": 1}, "request_id": "inf"}',
+    b'{"target": {"laps": 1.5, "power_per_lap": 1}, "request_id": "range"}',
+    b'{"target": {"laps": "fast", "power_per_lap": 1}, "request_id": "type"}',
+    b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "x", "extra": 1}',
     b'{"target": {"laps": 1}, "request_id": "' + b"x" * 5000 + b'"}',
 )
 
@@ -36,7 +36,7 @@ HOSTILE: tuple[bytes, ...] = (
 def valid(i: int) -> bytes:
     """A valid preference whose target moves with ``i``."""
     w = (i % 101) / 100
-    body = {"target": {"laps": w, "contacts": 1.0, "power": 1.0 - w}, "request_id": f"f{i}"}
+    body = {"target": {"laps": w, "power_per_lap": 1.0 - w}, "request_id": f"f{i}"}
     return json.dumps(body).encode()
 
 

@@ -38,7 +38,7 @@ LOGIN, PASSWORD = "alice", "correct horse battery"
 #: The ``<user>`` of the keys the web app writes.
 ZENOH_USER = "webapp"
 #: A target whose pick the clinician's limits exclude in every chair the harness starts.
-FRUGAL = {"laps": 0.0, "contacts": 1.0, "power": 1.0}
+FRUGAL = {"laps": 0.0, "power_per_lap": 1.0}
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 

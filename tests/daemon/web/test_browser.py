@@ -35,7 +35,7 @@ from .harness import (
 )
 
 WAIT = 30.0
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
 
 def wait(driver: Any, condition: Any, timeout: float = WAIT, message: str = "") -> Any:
@@ -200,7 +200,7 @@ def test_dragging_the_target_and_the_keyboard_change_the_pick(browser, app):
     browser.find_element(By.ID, "slider-power").send_keys(Keys.HOME)
     wait(browser, lambda d: d.find_element(By.ID, "value-laps").text == "1")
     contacts = float(browser.find_element(By.ID, "slider-contacts").get_attribute("value"))
-    fastest = pick({"laps": 1.0, "contacts": contacts, "power": 0.0})
+    fastest = pick({"laps": 1.0, "power_per_lap": 0.0})
     assert fastest != dragged
     wait(browser, lambda d: preview_pick(d) == fastest)
     focusable = browser.find_element(By.CSS_SELECTOR, '#front-points circle[tabindex="0"]')

@@ -19,7 +19,7 @@ from paretochair.daemon.zenoh_config import ClientSettings
 from ..zenoh_helpers import CHAIR, free_port, loopback
 from .harness import EXCLUDED, FRUGAL, ChairHandle, pick
 
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
 
 class Events:

@@ -18,7 +18,7 @@ import pytest
 
 from .harness import LOGIN, PASSWORD, ChairHandle, WebApp, serve
 
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
 
 @dataclass
@@ -332,14 +332,14 @@ def test_every_response_carries_the_security_headers(user):
 @pytest.mark.parametrize(
     ("body", "says"),
     [
-        (preference({"laps": 1.5, "contacts": 1.0, "power": 0.0}), "target.laps"),
+        (preference({"laps": 1.5, "power_per_lap": 0.0}), "target.laps"),
         (preference(comfort=1), "comfort"),
         ({"target": FAST}, "request_id"),
-        (preference({"laps": "1", "contacts": 1.0, "power": 0.0}), "target.laps"),
+        (preference({"laps": "1", "power_per_lap": 0.0}), "target.laps"),
         (preference(set_id="not-a-hash"), "set_id"),
-        ('{"target": {"laps": NaN, "contacts": 1, "power": 0}, "request_id": "r"}', "laps"),
+        ('{"target": {"laps": NaN, "power_per_lap": 0}, "request_id": "r"}', "laps"),
         (
-            '{"target": {"laps": 1, "contacts": 1, "power": 0}, "request_id": "r", '
+            '{"target": {"laps": 1, "power_per_lap": 0}, "request_id": "r", '
             '"request_id": "s"}',
             "duplicate key",
         ),
@@ -374,7 +374,7 @@ def test_a_valid_preference_is_applied_and_confirmed(user, chair):
 
 
 def test_a_preference_the_chair_refuses_is_a_conflict_with_its_reason(user):
-    reply = user.apply(preference({"laps": 1.0, "contacts": 1.0}))
+    reply = user.apply(preference({"laps": 1.0}))
     assert reply.status == 409
     assert reply.json()["error"] == "refused"
     assert "missing objective" in reply.json()["message"]
@@ -390,11 +390,11 @@ def test_the_preview_is_validated_and_answered_by_the_chairs_selector(user):
     ok = preview(json.dumps(FAST).replace(" ", ""))
     assert ok.status == 200, ok.text
     assert isinstance(ok.json()["selected"], int)
-    bad = preview('{"laps":2,"contacts":1,"power":0}')
+    bad = preview('{"laps":2,"power_per_lap":0}')
     assert bad.status == 422
     assert "laps" in bad.json()["message"]
     assert preview("not-json").status == 422
-    refused = preview('{"laps":1,"contacts":1}')
+    refused = preview('{"laps":1}')
     assert refused.status == 409
     assert "missing objective" in refused.json()["message"]
 

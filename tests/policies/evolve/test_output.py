@@ -11,6 +11,7 @@ from paretochair.policies.evolve.output import (
     CROSSCHECK_TRIALS,
     build_pareto_set,
     code_version,
+    noise_epsilon,
     reevaluate,
     trial_stats,
 )
@@ -106,3 +107,25 @@ def test_a_deployable_set_is_built_out_of_sample_and_checked_as_deployed(tmp_pat
     # 150 steps reach no goal: every policy violates no-goal in every trial
     np.testing.assert_array_equal(pset.violated[:, 0], 6)
     assert not pset.feasible.any()
+    assert config_doc["epsilon"] is None or len(config_doc["epsilon"]) == 2
+
+
+def test_a_noisy_final_set_keeps_no_two_policies_closer_than_two_standard_errors():
+    rng = np.random.default_rng(5)
+    # 40 policies on a line laps = 20..40, power per lap rising with it; noise sd 2 laps and
+    # 300 per lap over 32 trials: standard errors 0.35 and 53
+    n, trials = 40, 32
+    laps = np.linspace(20.0, 40.0, n)
+    ppl = 4700.0 + 60.0 * (laps - 20.0)
+    noise = rng.normal(size=(n, trials, 2)) * np.array([2.0, 300.0])
+    values = np.stack([laps, ppl], axis=1)[:, None, :] + noise
+    stats = trial_stats(values, np.zeros((n, trials, 1)))
+    rows = np.arange(n)
+    eps = noise_epsilon(stats, rows)
+    assert eps is not None
+    np.testing.assert_allclose(eps, 2.0 * np.median(stats.spread, axis=0) / np.sqrt(trials))
+    assert 0.5 < eps[0] < 0.9 and 75.0 < eps[1] < 130.0
+    # nothing varies: no noise, no ε (the problem's own resolution applies)
+    flat = trial_stats(np.ones((3, 4, 2)), np.zeros((3, 4, 1)))
+    assert noise_epsilon(flat, np.arange(3)) is None
+    assert noise_epsilon(stats, np.zeros(0, dtype=np.int64)) is None

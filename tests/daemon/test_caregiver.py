@@ -91,7 +91,7 @@ def test_status_watch_policies_and_alive(client):
     assert seqs == sorted(seqs)
     assert len(set(seqs)) == 3
     reply = client.policies()
-    assert len(reply.policies) == 32
+    assert len(reply.policies) == len(shipped_set()[0])
     assert client.policies(FAST).selected == _pick(FAST)
     with pytest.raises(RequestRefusedError, match="missing objective"):
         client.policies({"laps": 1.0})

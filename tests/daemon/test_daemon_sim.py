@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -451,8 +451,9 @@ def test_a_bus_off_holds_until_the_reset_on_the_chair(tmp_path):
         close(r)
 
 
-#: The deployable set shipped beside the default one.
-DEPLOYABLE_SET = resources.files("paretochair.sim").joinpath("sets/shuttle-run-deployable.json")
+#: A deployable set of an earlier formulation (stopping rule on the hold deceleration only)
+#: whose balanced policy crept beside the pillar and, once, into its corner (issue #9 E1).
+DEPLOYABLE_SET = Path(__file__).parent / "sets" / "creeps-beside-the-pillar.json"
 #: The shuttle-run course (``sim/worlds/shuttle-run.yaml``) as boxes.
 SHUTTLE_RUN = [
     (6.0, -0.1, 12.4, 0.2),

@@ -128,10 +128,9 @@ def test_policies_lists_the_front_with_the_clinicians_exclusion(daemon, app):
     assert front.set_id == shipped_set()[1]
     assert [(o.name, o.sense) for o in front.objectives] == [
         ("laps", "max"),
-        ("contacts", "min"),
-        ("power", "min"),
+        ("power_per_lap", "min"),
     ]
-    assert [p.index for p in front.policies] == list(range(32))
+    assert [p.index for p in front.policies] == list(range(len(shipped_set()[0])))
     assert front.selected is None
     assert front.policies[EXCLUDED].selectable is False
     assert "excluded by the clinician's limits" in (front.policies[EXCLUDED].reason or "")

@@ -70,9 +70,7 @@ def _preference(laps: float, contacts: float, power: float, request_id: str) -> 
 
 def test_a_valid_preference_comes_into_force_and_is_confirmed(rig):
     rig.put(PREF, _preference(1.0, 1.0, 0.0, "r1"))
-    status = rig.status.wait_for(
-        lambda s: s["target"] == {"laps": 1.0, "power_per_lap": 0.0}
-    )
+    status = rig.status.wait_for(lambda s: s["target"] == {"laps": 1.0, "power_per_lap": 0.0})
     assert status["last_request"] == {
         "kind": "preference",
         "user": "alice",
@@ -283,13 +281,14 @@ def test_policies_queryable_lists_the_front(rig):
     assert reply.ok is not None
     policies = PoliciesReply.model_validate_json(reply.ok.payload.to_bytes())
     assert policies.set_id == rig.port.set_id
-    assert [o.name for o in policies.objectives] == ["laps", "contacts", "power"]
-    assert len(policies.policies) == 32
+    assert [o.name for o in policies.objectives] == ["laps", "power_per_lap"]
+    assert len(policies.policies) == len(rig.port.pset)
     assert policies.selected is None
     (excluded,) = rig.port.excluded
     assert not policies.policies[excluded].selectable
     assert policies.policies[excluded].reason == "excluded by the clinician's limits"
-    assert sum(p.selectable for p in policies.policies) == 30  # one infeasible, one excluded
+    # every feasible policy but the excluded one may be chosen
+    assert sum(p.selectable for p in policies.policies) == int(rig.port.pset.feasible.sum()) - 1
 
 
 @pytest.mark.parametrize(

@@ -22,6 +22,7 @@ from paretochair.daemon.caregiver import (
 )
 from paretochair.daemon.zenoh_config import ClientSettings
 
+from .memport import shipped_set
 from .zenoh_helpers import (
     CHAIR,
     ChairProcess,
@@ -85,7 +86,7 @@ def test_a_named_user_sets_its_preference(chair, secrets):
 def test_a_viewer_reads_but_cannot_set(chair, secrets):
     with _client(chair, secrets, "bob") as bob:
         assert bob.status().chair_id == CHAIR
-        assert len(bob.policies().policies) == 32
+        assert len(bob.policies().policies) == len(shipped_set()[0])
         with pytest.raises(NotConfirmedError, match="may not be allowed to write"):
             bob.set_preference({"laps": 0.1, "power_per_lap": 0.9}, timeout=2.0)
         with pytest.raises(NotConfirmedError):

@@ -100,11 +100,17 @@ def test_a_set_for_another_chair_is_refused():
 def test_an_excluded_policy_is_never_selected():
     cfg = config()
     t = timing(cfg)
-    lim = limits(policies={"set_sha256": SET.sha256, "allowed": [11, 14]})
+    careful, fast = {"laps": 0.1, "power_per_lap": 0.9}, {"laps": 0.85, "power_per_lap": 0.2}
+    every = build_runner(SET.pset, SET.sha256, cfg, limits(), t)
+    slow, quick = every.select(careful), every.select(fast)
+    assert isinstance(slow, int)
+    assert isinstance(quick, int)
+    assert slow != quick
+    lim = limits(policies={"set_sha256": SET.sha256, "allowed": [slow]})
     runner = build_runner(SET.pset, SET.sha256, cfg, lim, t)
-    assert runner.select({"laps": 0.1, "power_per_lap": 0.9}) == 11
-    refusal = runner.select({"laps": 0.85, "power_per_lap": 0.2})
-    assert refusal == "policy 22 is excluded by the clinician's limits"
+    assert runner.select(careful) == slow
+    refusal = runner.select(fast)
+    assert refusal == f"policy {quick} is excluded by the clinician's limits"
 
 
 @pytest.mark.safety("SR-POLICY-01")

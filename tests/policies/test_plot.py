@@ -92,8 +92,10 @@ def test_given_axes_win_and_the_defaults_fill_in_around_them():
     assert choose_axes(pset, x="speed", size="") == (2, 0, None)
 
 
-def test_the_shipped_set_is_drawn_as_laps_against_power():
-    shipped = read_set(str(resources.files("paretochair.sim").joinpath("sets/shuttle-run.json")))
+def test_the_paper_set_is_drawn_as_laps_against_power():
+    shipped = read_set(
+        str(resources.files("paretochair.sim").joinpath("sets/shuttle-run-paper.json"))
+    )
     names = shipped.objective_names
     x, y, size = choose_axes(shipped)
     assert (names[x], names[y], size) == ("laps", "power", None)  # contacts: 0 for all

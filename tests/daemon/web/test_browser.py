@@ -20,6 +20,7 @@ from selenium.webdriver.support.ui import WebDriverWait
 
 from paretochair.daemon.zenoh_config import ClientSettings, client_config
 
+from ..memport import shipped_set
 from ..zenoh_helpers import CHAIR, ROOT, free_port, loopback
 from .harness import (
     EXCLUDED,
@@ -99,7 +100,7 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
     with chair.client() as client:
         policies = client.policies()
     points = browser.find_elements(By.CSS_SELECTOR, "#front-points circle")
-    assert len(points) == len(policies.policies) == 32
+    assert len(points) == len(policies.policies) == len(shipped_set()[0])
     greyed = {
         int(p.get_attribute("data-index"))
         for p in points
@@ -123,10 +124,9 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
     first = text(browser, "s-updated")
     wait(browser, lambda d: text(d, "s-updated") != first, message="the status is not live")
     assert browser.find_element(By.ID, "trace-line").get_attribute("points")
-    # the axes are the two objectives that vary; the third is named in the legend
+    # the axes are the set's two objectives
     assert browser.find_element(By.ID, "x-axis").get_attribute("value") == "laps"
-    assert browser.find_element(By.ID, "y-axis").get_attribute("value") == "power"
-    assert "contacts" in text(browser, "front-legend")
+    assert browser.find_element(By.ID, "y-axis").get_attribute("value") == "power_per_lap"
     timing = browser.execute_script(
         "const n = performance.getEntriesByType('navigation')[0];"
         "const f = performance.getEntriesByName('front-drawn');"
@@ -197,9 +197,8 @@ def test_dragging_the_target_and_the_keyboard_change_the_pick(browser, app):
     assert laps > 0.6  # the target followed the drag
     # keyboard: the sliders (End = 1, Home = 0), then a policy with the arrow keys + Enter
     browser.find_element(By.ID, "slider-laps").send_keys(Keys.END)
-    browser.find_element(By.ID, "slider-power").send_keys(Keys.HOME)
+    browser.find_element(By.ID, "slider-power_per_lap").send_keys(Keys.HOME)
     wait(browser, lambda d: d.find_element(By.ID, "value-laps").text == "1")
-    contacts = float(browser.find_element(By.ID, "slider-contacts").get_attribute("value"))
     fastest = pick({"laps": 1.0, "power_per_lap": 0.0})
     assert fastest != dragged
     wait(browser, lambda d: preview_pick(d) == fastest)

@@ -16,6 +16,7 @@ from paretochair.daemon.contract import PreferencePayload
 from paretochair.daemon.web.chair import ChairLink, LinkState
 from paretochair.daemon.zenoh_config import ClientSettings
 
+from ..memport import shipped_set
 from ..zenoh_helpers import CHAIR, free_port, loopback
 from .harness import EXCLUDED, FRUGAL, ChairHandle, pick
 
@@ -70,7 +71,7 @@ def test_the_link_follows_the_chair_through_a_restart(tmp_path):
             events.link(LinkState.ONLINE)
             front = events.wait_for(lambda k, d: k == "policies" and d is not None)
             status = events.wait_for(lambda k, d: k == "status")
-            assert len(front["policies"]) == 32
+            assert len(front["policies"]) == len(shipped_set()[0])
             assert not next(p for p in front["policies"] if p["index"] == EXCLUDED)["selectable"]
             assert status["chair_id"] == CHAIR
             snapshot = link.snapshot()

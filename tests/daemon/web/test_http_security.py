@@ -339,8 +339,7 @@ def test_every_response_carries_the_security_headers(user):
         (preference(set_id="not-a-hash"), "set_id"),
         ('{"target": {"laps": NaN, "power_per_lap": 0}, "request_id": "r"}', "laps"),
         (
-            '{"target": {"laps": 1, "power_per_lap": 0}, "request_id": "r", '
-            '"request_id": "s"}',
+            '{"target": {"laps": 1, "power_per_lap": 0}, "request_id": "r", "request_id": "s"}',
             "duplicate key",
         ),
         ("[1, 2", "payload"),

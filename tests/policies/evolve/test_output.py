@@ -124,7 +124,8 @@ def test_a_noisy_final_set_keeps_no_two_policies_closer_than_two_standard_errors
     eps = noise_epsilon(stats, rows)
     assert eps is not None
     np.testing.assert_allclose(eps, 2.0 * np.median(stats.spread, axis=0) / np.sqrt(trials))
-    assert 0.5 < eps[0] < 0.9 and 75.0 < eps[1] < 130.0
+    assert 0.5 < eps[0] < 0.9
+    assert 75.0 < eps[1] < 130.0
     # nothing varies: no noise, no ε (the problem's own resolution applies)
     flat = trial_stats(np.ones((3, 4, 2)), np.zeros((3, 4, 1)))
     assert noise_epsilon(flat, np.arange(3)) is None

@@ -282,9 +282,9 @@ class ModeSettings(StrictModel):
     """After a stop other than a proximity zone, the stick must be neutral this long
     before driving resumes, s."""
     presets: tuple[Preset, ...] = (
-        Preset(name="careful", target={"laps": 0.1, "power_per_lap": 0.9}),
-        Preset(name="fast", target={"laps": 0.85, "power_per_lap": 0.2}),
-        Preset(name="balanced", target={"laps": 0.6, "power_per_lap": 0.45}),
+        Preset(name="careful", target={"laps": 0.0, "power_per_lap": 1.0}),
+        Preset(name="fast", target={"laps": 1.0, "power_per_lap": 0.0}),
+        Preset(name="balanced", target={"laps": 0.5, "power_per_lap": 0.5}),
     )
     """Preferences the profile button cycles through; the first is in force at start."""
 

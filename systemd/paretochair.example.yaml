@@ -103,9 +103,9 @@ modes:
   profile_hold: 1.0        # s: holding the profile button this long at standstill cycles the mode
   resume_neutral: 0.5      # s of neutral stick before driving resumes after a stop
   presets:                 # the profile button's short press cycles these; the first is in force at start
-    - {name: careful, target: {laps: 0.1, power_per_lap: 0.9}}
-    - {name: fast, target: {laps: 0.85, power_per_lap: 0.2}}
-    - {name: balanced, target: {laps: 0.6, power_per_lap: 0.45}}
+    - {name: careful, target: {laps: 0.0, power_per_lap: 1.0}}
+    - {name: fast, target: {laps: 1.0, power_per_lap: 0.0}}
+    - {name: balanced, target: {laps: 0.5, power_per_lap: 0.5}}
 
 # The e-stop latch: cleared only by the chair's reset key.
 estop:

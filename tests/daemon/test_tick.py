@@ -100,7 +100,7 @@ def test_a_set_for_another_chair_is_refused():
 def test_an_excluded_policy_is_never_selected():
     cfg = config()
     t = timing(cfg)
-    careful, fast = {"laps": 0.1, "power_per_lap": 0.9}, {"laps": 0.85, "power_per_lap": 0.2}
+    careful, fast = (p.target for p in cfg.modes.presets[:2])  # the first is in force at start
     every = build_runner(SET.pset, SET.sha256, cfg, limits(), t)
     slow, quick = every.select(careful), every.select(fast)
     assert isinstance(slow, int)

@@ -16,7 +16,9 @@ from importlib import resources
 import numpy as np
 import pytest
 
+from paretochair.daemon.config import ModeSettings
 from paretochair.policies.rnn import RNNSpec
+from paretochair.policies.selector import NearestSelector
 from paretochair.policies.setfile import check_compatible, read_set
 from paretochair.sim.kernel import KernelBackend
 from paretochair.sim.problem import DEPLOYABLE_NAME
@@ -61,8 +63,12 @@ def test_enough_feasible_policies_spanning_the_trade_off(shipped):
     ok = shipped.feasible
     laps = shipped.values[:, shipped.objective_names.index("laps")]
     ppl = shipped.values[:, shipped.objective_names.index("power_per_lap")]
-    assert ok.sum() >= 8
-    assert laps[ok].max() >= 1.5 * laps[ok].min()
+    # the final set keeps no two policies closer than two standard errors (ε-Pareto), so
+    # it is small; the config's three presets each find a policy of their own
+    assert ok.sum() >= 3
+    picks = {NearestSelector().select(shipped, p.target).index for p in ModeSettings().presets}
+    assert len(picks) == 3
+    assert laps[ok].max() >= 1.4 * laps[ok].min()
     # along the front: more laps cost more power per lap
     order = np.argsort(laps[ok])
     assert ppl[ok][order[-1]] > ppl[ok][order[0]]

@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 
 from paretochair.daemon.commands.demo import shipped_set_path
-from paretochair.daemon.config import load_config
+from paretochair.daemon.config import ModeSettings, load_config
 from paretochair.daemon.loop import TickReport
 from paretochair.daemon.reasons import Stop
 from paretochair.daemon.service import Daemon
@@ -38,11 +38,8 @@ LIMITS = {
     "alpha_max_deg": 90.0,
     "dead_band_min": 5.0,
 }
-PRESETS = [
-    {"name": "careful", "target": {"laps": 0.1, "power_per_lap": 0.9}},
-    {"name": "fast", "target": {"laps": 0.85, "power_per_lap": 0.2}},
-    {"name": "balanced", "target": {"laps": 0.6, "power_per_lap": 0.45}},
-]
+#: The config's default presets (careful, fast, balanced).
+PRESETS = [p.model_dump() for p in ModeSettings().presets]
 
 
 def write_config(

@@ -133,7 +133,7 @@ def test_cli_set_status_watch_policies(chair, tmp_path):
     status = caregiver_cli("status", *base)
     assert status.returncode == 0, status.stderr
     assert "mode         shared" in status.stdout
-    assert "target       laps=0.6, contacts=1, power=0.4" in status.stdout
+    assert "target       laps=0.6, power_per_lap=0.4" in status.stdout
     raw = caregiver_cli("status", "--json", *base)
     assert json.loads(raw.stdout)["chair_id"] == CHAIR
     watch = caregiver_cli("watch", "--count", "3", *base)

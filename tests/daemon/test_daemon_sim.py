@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from paretochair.daemon.config import ModeSettings
 from paretochair.daemon.reasons import Stop
 from paretochair.drivers.messages import Mode
 from paretochair.sim.faults import DropFrames
@@ -291,10 +292,9 @@ def prefer(r, t, target, rid):
     r.at(t, send)
 
 
+#: The config's presets (careful, fast, balanced), and the frugal end of the front.
 PRESET = {
-    "careful": {"laps": 0.1, "power_per_lap": 0.9},
-    "fast": {"laps": 0.85, "power_per_lap": 0.2},
-    "balanced": {"laps": 0.6, "power_per_lap": 0.45},
+    **{p.name: p.target for p in ModeSettings().presets},
     "frugal": {"laps": 0.0, "power_per_lap": 1.0},
 }
 

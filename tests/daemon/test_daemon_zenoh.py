@@ -134,7 +134,8 @@ def test_policies_lists_the_front_with_the_clinicians_exclusion(daemon, app):
     assert front.selected is None
     assert front.policies[EXCLUDED].selectable is False
     assert "excluded by the clinician's limits" in (front.policies[EXCLUDED].reason or "")
-    assert sum(p.selectable for p in front.policies) == 30  # one infeasible, one excluded
+    # every feasible policy but the excluded one may be chosen
+    assert sum(p.selectable for p in front.policies) == int(shipped_set()[0].feasible.sum()) - 1
 
 
 @pytest.mark.parametrize(
@@ -243,7 +244,7 @@ REFUSED = [
     ),
     pytest.param(
         json.dumps({"target": {"laps": 1}, "request_id": "a"}).encode(),
-        "missing objective(s) ['power']",
+        "missing objective(s) ['power_per_lap']",
         id="missing-objective",
     ),
     pytest.param(

@@ -109,7 +109,8 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
     expected = {p.index for p in policies.policies if not p.selectable}
     assert greyed == expected
     assert EXCLUDED in greyed  # the clinician's limits
-    assert any(p.normalised is None for p in policies.policies if p.index in greyed)  # infeasible
+    # infeasible policies (no normalised values) are greyed out too
+    assert {p.index for p in policies.policies if p.normalised is None} <= greyed
     # greyed points are not in the keyboard order; the others name their values
     for p in points:
         if int(p.get_attribute("data-index")) in greyed:
@@ -151,7 +152,9 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
 def test_clicking_a_point_highlights_it_and_apply_makes_it_the_chairs_policy(browser, app, chair):
     open_page(browser, app)
     before = chair.status()
-    wanted = 17 if before.policy != 17 else 20
+    with chair.client() as client:
+        choosable = [p.index for p in client.policies().policies if p.selectable]
+    wanted = next(i for i in choosable if i != before.policy)
     browser.find_element(By.ID, f"policy-{wanted}").click()
     # highlighted before anything is sent: the chair's own selector (?target=) picks it
     wait(browser, lambda d: preview_pick(d) == wanted, message="the pick was not highlighted")

@@ -46,9 +46,13 @@ from .config import Footprint, LaserSettings
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.intp]
 
 #: Depth (m) by which a point must press further into the footprint to count as a collision.
 PRESS_TOLERANCE = 0.005
+#: Added to the bounding radius when deciding which points a sweep looks at, m (for the
+#: rounding of the computed poses; a collision is at least ``PRESS_TOLERANCE`` deep).
+REACH_SLACK = 1e-6
 #: Outline samples per metre of perimeter (at least 16 in all).
 OUTLINE_DENSITY = 40.0
 
@@ -273,20 +277,69 @@ class Sweep:
 def sweep(
     poses: FloatArray, points: FloatArray, owners: FloatArray, shape: Shape, step: float
 ) -> Sweep:
-    """Free distance along ``poses`` against obstacle ``points`` (see the module doc)."""
+    """Free distance along ``poses`` against obstacle ``points`` (see the module doc).
+
+    Only the points that can lie inside the shape at some pose are looked at closely
+    (:func:`_within_reach`), and only at the poses whose centre is within the shape's
+    bounding radius of them: a collision means pressing at least ``PRESS_TOLERANCE`` into
+    the shape, which no point farther than the bounding radius from the pose's centre can
+    do. The depths of the remaining (pose, point) pairs are computed exactly as over the
+    whole grid, so the result is the same, bit for bit, at a fraction of the work.
+    """
     if len(points) == 0 or len(poses) < 2:
         return Sweep(math.inf, None, math.inf)
-    x, y = _in_pose_frames(points, poses)
-    depth = shape.depth(x, y)
-    start = np.maximum(depth[0], 0.0)
-    hits = depth[1:] > start[None, :] + PRESS_TOLERANCE
-    rows = np.flatnonzero(hits.any(axis=1))
+    bound = shape.bounding_radius + REACH_SLACK
+    idx = _within_reach(poses, points, bound, step)
+    if len(idx) == 0:
+        return Sweep(math.inf, None, math.inf)
+    near = points[idx]
+    dx = near[None, :, 0] - poses[1:, 0:1]
+    dy = near[None, :, 1] - poses[1:, 1:2]
+    rows, cols = np.nonzero(dx * dx + dy * dy <= bound * bound)
     if len(rows) == 0:
         return Sweep(math.inf, None, math.inf)
-    k = int(rows[0])  # poses[k + 1] is the first colliding pose
-    col = int(np.flatnonzero(hits[k])[0])
+    # the start pose is (0, 0, 0): its frame is the chair's
+    x0, y0 = _in_pose_frames(near, poses[:1])
+    start = np.maximum(shape.depth(x0, y0)[0], 0.0)
+    c, s = np.cos(poses[1:, 2]), np.sin(poses[1:, 2])
+    px, py = dx[rows, cols], dy[rows, cols]
+    cr, sr = c[rows], s[rows]
+    depth = shape.depth(cr * px + sr * py, -sr * px + cr * py)
+    hits = np.flatnonzero(depth > start[cols] + PRESS_TOLERANCE)
+    if len(hits) == 0:
+        return Sweep(math.inf, None, math.inf)
+    first = hits[0]  # (row, col) pairs come in row-major order: the first pose, then column
+    k = int(rows[first])  # poses[k + 1] is the first colliding pose
+    col = int(idx[cols[first]])
     mount_dist = float(np.hypot(points[col, 0], points[col, 1]))
     return Sweep(k * step, int(owners[col]), mount_dist)
+
+
+def _within_reach(poses: FloatArray, points: FloatArray, bound: float, step: float) -> IntArray:
+    """Indices (ascending) of the points that may come within ``bound`` of a pose's centre.
+
+    The centre travels at most the fastest point's travel, ``step`` per pose, so nothing
+    farther than ``bound`` plus the path's length from the start matters. The centres lie
+    on one arc (or line): a point farther from it than ``bound`` plus the largest
+    deviation of a computed centre from it never comes near (triangle inequality).
+    """
+    x, y = points[:, 0], points[:, 1]
+    reach = bound + (len(poses) - 1) * step
+    cx, cy = poses[:, 0], poses[:, 1]
+    end_x, end_y = float(cx[-1]), float(cy[-1])
+    if abs(end_y) < 1e-9:  # (nearly) straight along x
+        dev = float(np.max(np.abs(cy)))
+        off = np.abs(y)
+        slack = bound + dev + 1e-9
+    else:
+        # the arc's centre (0, rho) through the start and the end: x² + (y - rho)² = rho²
+        rho = (end_x * end_x + end_y * end_y) / (2.0 * end_y)
+        dev = float(np.max(np.abs(np.hypot(cx, cy - rho) - abs(rho))))
+        off = np.abs(np.hypot(x, y - rho) - abs(rho))
+        slack = bound + dev + 1e-9 * (1.0 + abs(rho))
+    keep = (x * x + y * y <= reach * reach) & (off <= slack)
+    found: IntArray = np.flatnonzero(keep)
+    return found
 
 
 def stopping_scale(

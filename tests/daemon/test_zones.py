@@ -177,3 +177,42 @@ def test_reversing_along_the_retrace_buffer_is_not_blind():
     assert not blind_motion(poses, tail_points(shape), shape, behind, 0.02, VIEW)
     sideways = path_poses(-0.2, 0.4, shape.bounding_radius, 0.02, 0.4)
     assert blind_motion(sideways, tail_points(shape), shape, behind, 0.02, VIEW)
+
+
+def _sweep_over_every_pose(poses, points, owners, shape, step):
+    """The sweep as first written: every obstacle point at every pose, no pruning."""
+    dx = points[None, :, 0] - poses[:, 0:1]
+    dy = points[None, :, 1] - poses[:, 1:2]
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    depth = shape.depth(c * dx + s * dy, -s * dx + c * dy)
+    start = np.maximum(depth[0], 0.0)
+    hits = depth[1:] > start[None, :] + 0.005
+    rows = np.flatnonzero(hits.any(axis=1))
+    if len(rows) == 0:
+        return (math.inf, None, math.inf)
+    k = int(rows[0])
+    col = int(np.flatnonzero(hits[k])[0])
+    return (k * step, int(owners[col]), float(np.hypot(points[col, 0], points[col, 1])))
+
+
+@pytest.mark.parametrize("footprint", [CIRCLE, RECT])
+def test_the_pruned_sweep_finds_exactly_what_checking_every_pose_finds(footprint):
+    # the sweep looks closely only at points within reach of the path (issue #9 E1, speed):
+    # on random scenes and arcs — straight, nearly straight, tight, on the spot — its
+    # result must be the full grid's, bit for bit, so decisions do not change
+    rng = np.random.default_rng(2026)
+    shape = Shape.of(footprint, 0.02)
+    radius = shape.bounding_radius
+    arcs = [(0.5, 0.0), (0.3, 1e-9), (0.3, 2e-7), (0.6, 0.05), (0.2, -0.7), (0.05, 0.8), (0.0, 0.5)]
+    found = 0
+    for _ in range(150):
+        pts = rng.uniform(-2.0, 2.5, size=(int(rng.integers(1, 200)), 2))
+        pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > radius * rng.uniform(0.5, 1.1)]
+        owners = rng.integers(0, 5, size=len(pts)).astype(float)
+        for v, w in arcs:
+            poses = path_poses(v, w, radius, 0.02, float(rng.uniform(0.1, 1.5)))
+            got = sweep(poses, pts, owners, shape, 0.02)
+            want = _sweep_over_every_pose(poses, pts, owners, shape, 0.02)
+            assert (got.free, got.segment, got.range) == want
+            found += want[1] is not None
+    assert found > 100  # the scenes do collide, often

@@ -156,11 +156,6 @@ class ZoneSettings(StrictModel):
     memory_path: NonNegative = 1.5
     """What leaves the field of view at its edges stays remembered beside the chair, moved
     with the odometry, until the chair has driven this far, m (0: no memory)."""
-    memory_age: NonNegative = 30.0
-    """No effect, kept so that existing config files still load: the memory is never
-    forgotten by time alone (a chair creeping beside a pillar forgot its corner after this
-    long and crept into it, issue #9 E1); odometry drifts with the path, which
-    ``memory_path`` bounds, s."""
 
 
 class RetraceSettings(StrictModel):

@@ -80,7 +80,6 @@ envelope:
     lookahead: 1.2         # m of path checked ahead
     odometry_error: 0.1    # share of the distance driven added when ageing a reading
     memory_path: 1.5       # m driven before what left the view at its edges is forgotten
-    memory_age: 30.0       # s, no effect (never forgotten by time alone; kept for old files)
   retrace:
     length: 3.0            # m of path whose swept area is kept
     spacing: 0.05          # m between kept footprints

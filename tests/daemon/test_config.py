@@ -58,6 +58,8 @@ def test_the_example_names_every_key_of_the_schema():
     ("change", "message"),
     [
         ({"envelope": {"v_maxx": 1}}, "envelope.v_maxx: unknown key"),
+        # the side memory is never forgotten by time (issue #9 E1): its time limit is gone
+        ({"envelope": {"zones": {"memory_age": 30}}}, "envelope.zones.memory_age: unknown key"),
         ({"envelope": {"v_max": "fast"}}, "envelope.v_max: Input should be a valid number"),
         ({"envelope": {"zones": {"margin": -1}}}, "envelope.zones.margin: Input should be greater"),
         ({"modes": {"start": "autonomous"}}, "modes.start: Input should be 'manual' or 'standby'"),

@@ -277,26 +277,55 @@ def test_a_reading_is_aged_by_the_distance_driven_since_its_stamp():
     assert near_fresh - near_old == pytest.approx(0.077, abs=0.015)
 
 
+def _post_ranges(env, post):
+    """The five segments' readings of a thin post at ``post`` (odometry frame), now."""
+    pose = env.odometer.pose
+    c, s = math.cos(pose.theta), math.sin(pose.theta)
+    dx, dy = post[0] - pose.x, post[1] - pose.y
+    lx, ly = c * dx + s * dy - 0.2, -s * dx + c * dy  # from the laser mount (0.2, 0)
+    bearing = math.atan2(ly, lx)
+    out = [FREE] * 5
+    if abs(bearing) <= math.pi / 2:
+        out[min(4, int((bearing + math.pi / 2) / (math.pi / 5)))] = math.hypot(lx, ly)
+    return tuple(out)
+
+
+def _pass_a_post_then_turn_into_it(memory_path):
+    """Drive past a post on the right until it is beside the chair, out of view, then ask
+    for a sharp right turn into it: the closest the chair's centre comes to the post."""
+    env = envelope(zones__memory_path=memory_path)
+    post = (0.75, -0.36)
+    t, v, w = 0.0, 0.0, 0.0
+    while env.odometer.pose.x < 0.62:  # the post goes out of view past the mount
+        inp = tick(t, ranges=_post_ranges(env, post), odometry=(v, w))
+        result = env.apply(inp, Motion(0.2, 0.0, Source.JOYSTICK), frozenset())
+        v, w, t = result.v, result.omega, t + DT
+    for _ in range(40):  # stop beside it; the laser sees nothing now
+        inp = tick(t, ranges=_post_ranges(env, post), odometry=(v, w))
+        result = env.apply(inp, Motion(0.0, 0.0, Source.JOYSTICK), frozenset())
+        v, w, t = result.v, result.omega, t + DT
+    assert _post_ranges(env, post) == (FREE,) * 5
+    x = post[0] - env.odometer.pose.x
+    assert 0.0 < x < 0.2  # beside the chair, between the axle and the laser
+    closest = math.inf
+    for _ in range(200):
+        inp = tick(t, ranges=_post_ranges(env, post), odometry=(v, w))
+        result = env.apply(inp, Motion(0.1, -0.6, Source.JOYSTICK), frozenset())
+        v, w, t = result.v, result.omega, t + DT
+        pose = env.odometer.pose
+        closest = min(closest, math.hypot(pose.x - post[0], pose.y - post[1]))
+    return closest
+
+
 @pytest.mark.safety("SR-ZONE-06")
 def test_an_obstacle_that_left_the_view_at_its_edge_is_remembered_beside_the_chair():
-    env = envelope()
-    # a post on the right, passing out of view: the rightmost segment reads it at 0.33 m
-    side = (0.33, FREE, FREE, FREE, FREE)
-    drive(env, Motion(0.2, 0.0, Source.JOYSTICK), 5, ranges=side)
-    # now nothing is in view, but turning right (into the post) is refused
-    clear = (FREE,) * 5
-    turn = env.apply(
-        tick(0.2, ranges=clear, odometry=(0.05, -0.5)),
-        Motion(0.05, -0.6, Source.JOYSTICK),
-        frozenset(),
-    )
-    assert turn.hold or abs(turn.omega) < 0.3
-    left = env.apply(
-        tick(0.22, ranges=clear, odometry=(0.05, 0.0)),
-        Motion(0.05, 0.6, Source.JOYSTICK),
-        frozenset(),
-    )
-    assert not left.hold
+    # the post passes out of view at the right edge and stands beside the chair, where
+    # the laser never looks; a sharp right turn would sweep the chair (radius 0.3 m) over
+    # it. Without the side memory the chair turns into it (the laser sees the post again
+    # only when the turn brings it back into view, too close to stop) ...
+    assert _pass_a_post_then_turn_into_it(memory_path=0.0) < 0.3
+    # ... with it, the turn is refused before the chair reaches the post
+    assert _pass_a_post_then_turn_into_it(memory_path=1.5) > 0.3 + 0.02
 
 
 @pytest.mark.safety("SR-ZONE-06")

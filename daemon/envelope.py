@@ -43,7 +43,7 @@ from .config import DaemonConfig
 from .inputs import TickInput
 from .obstacles import SideMemory
 from .reasons import Stop
-from .retrace import Odometer
+from .retrace import Odometer, advance
 from .timing import Timing
 from .zones import (
     AgedReading,
@@ -223,8 +223,13 @@ class SafetyEnvelope:
         if zone is not None and v == 0.0 and w == 0.0 and self._zone_stopped:
             return self._hold({Stop.OBSTACLE}, faults, zone)
         v, w = self._follow(v, w)
+        v, w, driven = self._check_driven(inp, v, w, v_m, w_m)
+        if driven is not None and v == 0.0 and w == 0.0:
+            self._zone_stopped = True  # nothing the chair would drive is free: a zone stop
+            return self._hold({Stop.OBSTACLE}, faults, driven)
         self._expect(v, w, enabled=True)
-        return EnvelopeResult(v, w, False, frozenset(), zone or blind or limited, frozenset(faults))
+        why = zone or driven or blind or limited
+        return EnvelopeResult(v, w, False, frozenset(), why, frozenset(faults))
 
     # ------------------------------------------------------------------ pieces
 
@@ -306,7 +311,11 @@ class SafetyEnvelope:
         self._v_expected += float(np.clip(v - self._v_expected, -a * dt, a * dt))
         self._omega_expected += float(np.clip(w - self._omega_expected, -alpha * dt, alpha * dt))
 
-    def _aged_readings(self, inp: TickInput) -> tuple[AgedReading, ...]:
+    def _aged_readings(
+        self, inp: TickInput, more_driven: float = 0.0, more_turned: float = 0.0
+    ) -> tuple[AgedReading, ...]:
+        """Every segment's reading aged by the path driven (and heading turned) since its
+        stamp, plus ``more_driven`` / ``more_turned`` (the next tick's, when predicting)."""
         zones = self._env.zones
         full = self._chair.laser.range
         out = []
@@ -318,6 +327,7 @@ class SafetyEnvelope:
                 out.append(AgedReading(i, full, 0.0, True))
                 continue
             driven, turned = self.odometer.since(r.stamp)
+            driven, turned = driven + more_driven, turned + more_turned
             d = r.distance - driven * (1.0 + zones.odometry_error)
             out.append(AgedReading(i, max(d, 0.0), turned, False))
         return tuple(out)
@@ -484,6 +494,73 @@ class SafetyEnvelope:
         if dw_used == 0.0:
             return v, w, s, why
         return v, wc, sc, f"{whyc or 'zone'} (steered)"
+
+    def _check_driven(
+        self, inp: TickInput, v: float, w: float, v_m: float, w_m: float
+    ) -> tuple[float, float, str | None]:
+        """Judge what the chair will drive: the follower's output, not the request.
+
+        The zones judge the requested arc; the jerk-limited follower reaches it over
+        several ticks along other arcs (another v/ω ratio), and the chair moves from its
+        measured motion towards the command meanwhile. The hard check of the next tick
+        judges that measured motion against the readings aged by one more tick. So the
+        command, and the arc halfway between the measured motion and it, must pass the
+        hard check's rule against the obstacle points as the next tick will see them (the
+        readings aged and widened by one tick of the faster of the two motions, the side
+        memory from the pose the command reaches); if one does not, the command is scaled
+        down along its arc until it does (and a command scaled to nothing is a zone stop)
+        (issue #9 E1, review doubt (a): otherwise the zones accept a command that the hard
+        check then holds, tick after tick).
+        """
+        if v <= 0.0 or point_speed(v, w, self._radius) < 1e-3:
+            return v, w, None
+        dt = self._dt
+        readings = self._aged_readings(inp, max(abs(v), abs(v_m)) * dt, max(abs(w), abs(w_m)) * dt)
+        points, owners = self._obstacles.points(readings)
+        extra, extra_owners = self._sides.points(advance(self.odometer.pose, v, w, dt))
+        if len(extra):
+            points = np.vstack([points, extra])
+            owners = np.concatenate([owners, extra_owners])
+        scale, why = self._driven_scale(v, w, points, owners)
+        mid_v, mid_w = (v + v_m) / 2.0, (w + w_m) / 2.0
+        off_arc = abs(mid_v * w - mid_w * v) > 1e-6 * max(1.0, abs(v) + abs(w))
+        if off_arc and mid_v > 0.0 and point_speed(mid_v, mid_w, self._radius) >= 1e-3:
+            s_mid, why_mid = self._driven_scale(mid_v, mid_w, points, owners)
+            if s_mid < scale:
+                scale, why = s_mid, why_mid
+        if scale >= 1.0:
+            return v, w, None
+        v_new, w_new = v * scale, w * scale
+        # the follower goes on from what is sent, at rest (as after a hold)
+        self._v, self._omega = v_new, w_new
+        self._a_v = self._a_omega = 0.0
+        return v_new, w_new, f"{why or 'zone'} (driven arc)"
+
+    def _driven_scale(
+        self, v: float, w: float, points: np.ndarray, owners: np.ndarray
+    ) -> tuple[float, str | None]:
+        """The scale of (v, ω) along its arc that passes the hard check's rule against
+        ``points`` (the next tick's)."""
+        chair, zones = self._chair, self._env.zones
+        reaction, margin = self._react_hard, zones.margin
+        need = stopping_travel(
+            v, w, self._radius, reaction, chair.hold_decel, chair.hold_alpha_decel
+        )
+        poses = path_poses(v, w, self._radius, zones.path_step, need + margin)
+        found = sweep(poses, points, owners, self._inflated, zones.path_step)
+        if found.free >= need + margin:
+            return 1.0, None
+        s = stopping_scale(
+            v,
+            w,
+            self._radius,
+            found.free,
+            margin,
+            reaction,
+            chair.hold_decel,
+            chair.hold_alpha_decel,
+        )
+        return s, _zone_text(found.segment, found.range)
 
     def _follow(self, v: float, w: float) -> tuple[float, float]:
         env, dt = self._env, self._dt

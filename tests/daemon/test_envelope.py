@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -380,3 +381,35 @@ def test_the_side_memory_of_a_standing_chair_stays_small():
         x = 0.01 * k
         memory.observe(3600.0 + k * 0.05, Pose(x, 0.0, 0.0), x, ranges)
     assert 2 < len(memory) <= 2 * 151
+
+
+@pytest.mark.safety("SR-ZONE-01")
+@pytest.mark.parametrize("segment", range(5))
+def test_a_command_the_zones_let_through_is_not_then_held_by_the_hard_check(segment):
+    # issue #9 E1, review doubt (a): the zones judged the requested arc, but the chair
+    # drives the follower's output (another v/ω ratio while it ramps up), and the next
+    # tick's hard check judges that, against readings aged by one more tick and side
+    # memory points that a turn moves out of view. Zones accept, hard check holds, zones
+    # accept ...: hold-and-release cycles. With one unchanging scene (nothing new to see)
+    # and a policy asking for every turn, no command sent may be held the tick after.
+    # (Before the fix: 34 hold onsets over these 150 runs; now none.)
+    onsets = 0
+    for distance, v_req, w_req in itertools.product(
+        (0.45, 0.6, 0.8), (0.3, 0.6), (-0.6, -0.3, 0.0, 0.3, 0.6)
+    ):
+        env = envelope()
+        ranges = [FREE] * 5
+        ranges[segment] = distance
+        v = w = 0.0
+        held_before = False
+        for k in range(100):
+            result = env.apply(
+                tick(k * DT, ranges=tuple(ranges), odometry=(v, w)),
+                Motion(v_req, w_req, Source.POLICY),
+                frozenset(),
+            )
+            held = result.hold and Stop.OBSTACLE in result.stops
+            onsets += held and not held_before
+            held_before = held
+            v, w = result.v, result.omega
+    assert onsets == 0

@@ -46,6 +46,7 @@ from .reasons import Stop
 from .retrace import Odometer, advance
 from .timing import Timing
 from .zones import (
+    PRESS_TOLERANCE,
     AgedReading,
     ObstacleGeometry,
     Shape,
@@ -132,6 +133,8 @@ class SafetyEnvelope:
         self._shape = Shape.of(chair.footprint)
         self._inflated = Shape.of(chair.footprint, zones.inflation)
         self._radius = self._inflated.bounding_radius
+        # pressing a point already inside the inflated outline is tolerated only this deep
+        self._press_limit = max(zones.inflation - PRESS_TOLERANCE, 0.0)
         self._tail = tail_points(self._shape)
         self._windows = segment_windows(chair.laser)
         self._mount = chair.laser.mount
@@ -363,7 +366,7 @@ class SafetyEnvelope:
             v, w, self._radius, self._react_hard, chair.hold_decel, chair.hold_alpha_decel
         )
         poses = path_poses(v, w, self._radius, zones.path_step, need + zones.margin)
-        found = sweep(poses, points, owners, self._inflated, zones.path_step)
+        found = sweep(poses, points, owners, self._inflated, zones.path_step, self._press_limit)
         if found.free >= need + zones.margin:
             return None
         return _zone_text(found.segment, found.range)
@@ -416,7 +419,7 @@ class SafetyEnvelope:
         """The scale the zones allow for (v, ω) along its arc, and what limits it."""
         zones, chair = self._env.zones, self._chair
         poses = path_poses(v, w, self._radius, zones.path_step, zones.lookahead)
-        found = sweep(poses, points, owners, self._inflated, zones.path_step)
+        found = sweep(poses, points, owners, self._inflated, zones.path_step, self._press_limit)
         s_comfort = stopping_scale(
             v,
             w,
@@ -547,7 +550,7 @@ class SafetyEnvelope:
             v, w, self._radius, reaction, chair.hold_decel, chair.hold_alpha_decel
         )
         poses = path_poses(v, w, self._radius, zones.path_step, need + margin)
-        found = sweep(poses, points, owners, self._inflated, zones.path_step)
+        found = sweep(poses, points, owners, self._inflated, zones.path_step, self._press_limit)
         if found.free >= need + margin:
             return 1.0, None
         s = stopping_scale(

@@ -18,7 +18,11 @@ of travel of the footprint's fastest point (|v| + |ω|·r, r the bounding radius
 unicycle integration. An obstacle point *collides* at a pose when it lies inside the
 inflated footprint deeper than it did at the start (plus a small tolerance): a point
 the chair already touches stops motion that would press into it, not motion away from
-it. The *free distance* is the travel before the first collision.
+it. The tolerance never reaches past ``limit`` (the envelope passes the inflation less
+the tolerance): each tick starts from the depth reached, so tolerating a few mm of
+pressing per tick would otherwise ratchet a point through the inflation into the
+footprint itself, tick by tick. The *free distance* is the travel before the first
+collision.
 
 **Stopping.** Under a command scaled by s ∈ [0, 1] along the same arc, the fastest point
 travels at most ``s·w·T + s²·(v²/(2a) + ω²·r/(2α))`` before standstill, with ``T`` the
@@ -275,9 +279,18 @@ class Sweep:
 
 
 def sweep(
-    poses: FloatArray, points: FloatArray, owners: FloatArray, shape: Shape, step: float
+    poses: FloatArray,
+    points: FloatArray,
+    owners: FloatArray,
+    shape: Shape,
+    step: float,
+    limit: float = math.inf,
 ) -> Sweep:
     """Free distance along ``poses`` against obstacle ``points`` (see the module doc).
+
+    A point collides where it lies deeper than at the start plus ``PRESS_TOLERANCE``,
+    or deeper than ``limit`` (or than at the start, if deeper already): the tolerance
+    does not accumulate over ticks.
 
     Only the points that can lie inside the shape at some pose are looked at closely
     (:func:`_within_reach`), and only at the poses whose centre is within the shape's
@@ -301,11 +314,12 @@ def sweep(
     # the start pose is (0, 0, 0): its frame is the chair's
     x0, y0 = _in_pose_frames(near, poses[:1])
     start = np.maximum(shape.depth(x0, y0)[0], 0.0)
+    allowed = np.maximum(np.minimum(start + PRESS_TOLERANCE, limit), start)
     c, s = np.cos(poses[1:, 2]), np.sin(poses[1:, 2])
     px, py = dx[rows, cols], dy[rows, cols]
     cr, sr = c[rows], s[rows]
     depth = shape.depth(cr * px + sr * py, -sr * px + cr * py)
-    hits = np.flatnonzero(depth > start[cols] + PRESS_TOLERANCE)
+    hits = np.flatnonzero(depth > allowed[cols])
     if len(hits) == 0:
         return Sweep(math.inf, None, math.inf)
     first = hits[0]  # (row, col) pairs come in row-major order: the first pose, then column

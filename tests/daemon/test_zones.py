@@ -216,3 +216,45 @@ def test_the_pruned_sweep_finds_exactly_what_checking_every_pose_finds(footprint
             assert (got.free, got.segment, got.range) == want
             found += want[1] is not None
     assert found > 100  # the scenes do collide, often
+
+
+def _press_greedily(limit: float) -> float:
+    """A driver that, tick after tick, picks the arc that presses a post beside the chair
+    deepest while the sweep still allows it (5 cm short of its first collision, 1 cm a
+    tick); the deepest the post gets into the real footprint, m (negative: clear)."""
+    footprint, shape = Shape.of(CIRCLE), Shape.of(CIRCLE, 0.02)
+    post = np.array([[0.0, -shape.radius]])  # touching the inflated outline, beside the axle
+    deepest = -math.inf
+    for _ in range(300):
+        best = None
+        for v, w in itertools.product((0.05, 0.15, 0.3), np.linspace(-1.0, 1.0, 21)):
+            poses = path_poses(v, w, shape.radius, 0.002, 0.5)
+            free = sweep(poses, post, np.zeros(1), shape, 0.002, limit).free
+            go = min(free - 0.05, 0.01)
+            if go <= 0:
+                continue
+            x, y, th = poses[min(int(go / 0.002), len(poses) - 1)]
+            dx, dy = post[0, 0] - x, post[0, 1] - y
+            moved = np.array(
+                [[math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy]]
+            )
+            depth = float(shape.depth(moved[:, 0], moved[:, 1])[0])
+            if best is None or depth > best[0]:
+                best = (depth, moved)
+        if best is None:
+            break
+        post = best[1]
+        deepest = max(deepest, float(footprint.depth(post[:, 0], post[:, 1])[0]))
+    return deepest
+
+
+@pytest.mark.safety("SR-ZONE-01")
+def test_the_press_tolerance_does_not_ratchet_a_point_into_the_footprint():
+    # issue #9 E1, review doubt (b): a point already inside the inflated outline may be
+    # pressed PRESS_TOLERANCE further per sweep, and each tick starts from the depth
+    # reached. Without a limit, arcs chosen tick after tick carry a post through the
+    # 2 cm inflation into the chair itself (the old rule: 2.8 mm of contact) ...
+    assert _press_greedily(math.inf) > 0.0
+    # ... the envelope's limit (inflation - tolerance, 15 mm) keeps it 5 mm clear
+    deepest = _press_greedily(0.02 - 0.005)
+    assert -0.0051 < deepest < 0.0

@@ -47,6 +47,7 @@ from .retrace import Odometer, advance
 from .timing import Timing
 from .zones import (
     PRESS_TOLERANCE,
+    REACH_SLACK,
     AgedReading,
     ObstacleGeometry,
     Shape,
@@ -157,6 +158,7 @@ class SafetyEnvelope:
             path=zones.memory_path,
             reach=self._radius + zones.lookahead,
         )
+        self._readings: tuple[AgedReading, ...] = ()  # this tick's
         self._v = 0.0
         self._omega = 0.0
         self._a_v = 0.0
@@ -210,7 +212,7 @@ class SafetyEnvelope:
             stops.add(Stop.POLICY_FAULT)
             faults.add("policy_output")
 
-        readings = self._aged_readings(inp)
+        readings = self._readings = self._aged_readings(inp)
         points, owners = self._obstacle_points(inp, readings)
         # the measured motion must be able to stop at the hold deceleration
         hard = self._hard_check(v_m, w_m, points, owners)
@@ -518,6 +520,8 @@ class SafetyEnvelope:
         if v <= 0.0 or point_speed(v, w, self._radius) < 1e-3:
             return v, w, None
         dt = self._dt
+        if self._nothing_within_reach(v, w, v_m, w_m):
+            return v, w, None
         readings = self._aged_readings(inp, max(abs(v), abs(v_m)) * dt, max(abs(w), abs(w_m)) * dt)
         points, owners = self._obstacles.points(readings)
         extra, extra_owners = self._sides.points(advance(self.odometer.pose, v, w, dt))
@@ -538,6 +542,30 @@ class SafetyEnvelope:
         self._v, self._omega = v_new, w_new
         self._a_v = self._a_omega = 0.0
         return v_new, w_new, f"{why or 'zone'} (driven arc)"
+
+    def _nothing_within_reach(self, v: float, w: float, v_m: float, w_m: float) -> bool:
+        """No obstacle point of the next tick can lie on the stretch of path the driven
+        check sweeps (a lower bound on their distance from the chair: readings age by at
+        most one tick's travel, every point of a window lies within the mount's offset of
+        its range, the side memory moves by at most that travel): the check would pass."""
+        chair, zones = self._chair, self._env.zones
+        mid_v, mid_w = (v + v_m) / 2.0, (w + w_m) / 2.0
+        longest = max(
+            stopping_travel(
+                a, b, self._radius, self._react_hard, chair.hold_decel, chair.hold_alpha_decel
+            )
+            for a, b in ((v, w), (mid_v, mid_w))
+        )
+        reach = self._radius + REACH_SLACK + longest + zones.margin + zones.path_step
+        move = max(abs(v), abs(v_m)) * self._dt
+        nearest = (
+            min((r.distance for r in self._readings if not r.free), default=math.inf)
+            - move * (1.0 + zones.odometry_error)
+            - math.hypot(*self._mount)
+        )
+        if nearest <= reach:
+            return False
+        return self._sides.nearest(self.odometer.pose) - move > reach
 
     def _driven_scale(
         self, v: float, w: float, points: np.ndarray, owners: np.ndarray

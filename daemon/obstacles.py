@@ -76,6 +76,8 @@ class SideMemory:
         self._last: float | None = None
         # (path when seen, x, y, segment), oldest first
         self._points: deque[tuple[float, float, float, int]] = deque()
+        # the same as an (N, 3) array of (x, y, segment), built again only after a change
+        self._array: FloatArray | None = None
 
     def observe(self, stamp: float, pose: Pose, path: float, ranges: FloatArray) -> None:
         """A new range frame taken at ``pose`` (ranges per segment: inf free, nan invalid)."""
@@ -92,8 +94,10 @@ class SideMemory:
             x, y = pose.x + c * lx - s * ly, pose.y + s * lx + c * ly
             if not self._kept_near(x, y, segment):
                 self._points.append((path, x, y, segment))
+                self._array = None
         while self._points and self._points[0][0] < path - self._path:
             self._points.popleft()
+            self._array = None
 
     def __len__(self) -> int:
         """Points kept."""
@@ -103,16 +107,29 @@ class SideMemory:
         """A point within ``MERGE`` of (x, y) is kept for ``segment``'s edge already."""
         if not self._points:
             return False
-        arr = np.array(self._points)
-        same = arr[:, 3] == segment
-        near = np.hypot(arr[same, 1] - x, arr[same, 2] - y) <= MERGE
+        arr = self._kept()
+        same = arr[:, 2] == segment
+        near = np.hypot(arr[same, 0] - x, arr[same, 1] - y) <= MERGE
         return bool(near.any())
+
+    def _kept(self) -> FloatArray:
+        """The kept points as an (N, 3) array of (x, y, segment)."""
+        if self._array is None:
+            self._array = np.array([(x, y, seg) for _, x, y, seg in self._points])
+        return self._array
+
+    def nearest(self, pose: Pose) -> float:
+        """Distance from the chair at ``pose`` to the nearest point kept, in view or not, m."""
+        if not self._points:
+            return math.inf
+        local = to_frame(self._kept()[:, :2], pose)
+        return float(np.min(np.hypot(local[:, 0], local[:, 1])))
 
     def points(self, pose: Pose) -> tuple[FloatArray, FloatArray]:
         """Remembered points now out of view and within reach, in the current chair frame."""
         if not self._points:
             return np.zeros((0, 2)), np.zeros(0)
-        arr = np.array([(x, y, seg) for _, x, y, seg in self._points])
+        arr = self._kept()
         local = to_frame(arr[:, :2], pose)
         keep = ~self._view.sees(local[:, 0], local[:, 1]) & (
             np.hypot(local[:, 0], local[:, 1]) <= self._reach

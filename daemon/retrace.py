@@ -83,6 +83,8 @@ class Odometer:
         self._hist_y: deque[float] = deque()
         # retrace buffer: (x, y, theta, path length when kept)
         self._kept: deque[tuple[float, float, float, float]] = deque()
+        self._kept_array: FloatArray | None = None  # (x, y, theta) of _kept, once built
+        self._local: tuple[Pose, FloatArray] | None = None  # retrace_poses() at a pose
 
     @property
     def time(self) -> float | None:
@@ -114,6 +116,7 @@ class Odometer:
             if moved < self._spacing and abs(p.theta - th) < self._turn_spacing:
                 return
         self._kept.append((p.x, p.y, p.theta, self.path))
+        self._kept_array = None
         while self._kept and self.path - self._kept[0][3] > self._length:
             self._kept.popleft()
 
@@ -157,12 +160,21 @@ class Odometer:
         """(R, 3) the kept footprint poses in the *current* chair frame."""
         if not self._kept:
             return np.zeros((0, 3))
-        kept = np.array([(x, y, th) for x, y, th, _ in self._kept])
+        if self._kept_array is None:
+            self._kept_array = np.array([(x, y, th) for x, y, th, _ in self._kept])
+            self._local = None
         p = self.pose
+        if self._local is not None and self._local[0] is p:
+            return self._local[1]  # asked again at the same pose (steering tries arcs)
+        kept = self._kept_array
         dx, dy = kept[:, 0] - p.x, kept[:, 1] - p.y
         c, s = math.cos(p.theta), math.sin(p.theta)
-        return np.column_stack((c * dx + s * dy, -s * dx + c * dy, kept[:, 2] - p.theta))
+        local = np.column_stack((c * dx + s * dy, -s * dx + c * dy, kept[:, 2] - p.theta))
+        local.flags.writeable = False
+        self._local = (p, local)
+        return local
 
     def clear_retrace(self) -> None:
         """Forget the retrace buffer (e.g. after the chair was moved while off)."""
         self._kept.clear()
+        self._kept_array = None

@@ -209,27 +209,41 @@ class ObstacleGeometry:
         Returns:
             ``(points, segment)``: (M, 2) points in the chair frame, (M,) segment indices.
         """
-        chunks: list[FloatArray] = []
-        owners: list[FloatArray] = []
-        for reading in readings:
-            if reading.free:
-                continue
-            i = reading.index
-            units, touch = self._units[i], self._touch[i]
-            if reading.widen > 1e-9:  # the heading turned since the reading: widen the window
-                w = self._windows[i]
-                extra = np.array([w.low - reading.widen, w.high + reading.widen])
-                units = np.vstack((units, np.column_stack((np.cos(extra), np.sin(extra)))))
-                touch = np.concatenate(
-                    (touch, self._shape.exit_distance((self._mount[0], self._mount[1]), extra))
-                )
-            # never closer than the outline: "at 0 m" means touching, not inside the chair
-            reach = np.maximum(reading.distance, touch)
-            chunks.append(self._mount + reach[:, None] * units)
-            owners.append(np.full(len(reach), float(i)))
-        if not chunks:
+        chosen = [r for r in readings if not r.free]
+        if not chosen:
             return np.zeros((0, 2)), np.zeros(0)
-        return np.vstack(chunks), np.concatenate(owners)
+        # the extra bearings of every widened window at once (the heading turned since
+        # the reading): its two edges moved out by the turn
+        widened = [r for r in chosen if r.widen > 1e-9]
+        extra_units: FloatArray = np.zeros((0, 2))
+        extra_touch: FloatArray = np.zeros(0)
+        if widened:
+            edges = np.array(
+                [
+                    (self._windows[r.index].low - r.widen, self._windows[r.index].high + r.widen)
+                    for r in widened
+                ]
+            ).ravel()
+            extra_units = np.column_stack((np.cos(edges), np.sin(edges)))
+            extra_touch = self._shape.exit_distance((self._mount[0], self._mount[1]), edges)
+        chunks: list[FloatArray] = []
+        counts: list[int] = []
+        k = 0
+        for reading in chosen:
+            i = reading.index
+            # never closer than the outline: "at 0 m" means touching, not inside the chair
+            reach = np.maximum(reading.distance, self._touch[i])
+            chunks.append(self._mount + reach[:, None] * self._units[i])
+            n = len(reach)
+            if reading.widen > 1e-9:
+                pair = slice(2 * k, 2 * k + 2)
+                reach_e = np.maximum(reading.distance, extra_touch[pair])
+                chunks.append(self._mount + reach_e[:, None] * extra_units[pair])
+                n += 2
+                k += 1
+            counts.append(n)
+        owners = np.repeat(np.array([float(r.index) for r in chosen]), counts)
+        return np.concatenate(chunks), owners
 
 
 def point_speed(v: float, omega: float, radius: float) -> float:

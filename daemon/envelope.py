@@ -25,6 +25,12 @@ joystick, shared control or a policy) into the command that is sent. In order:
 5. **Acceleration and jerk.** A jerk-limited follower on v and on ω: the acceleration
    changes by at most ``jerk·T`` per tick and is planned to reach zero as the target is
    reached, so the command never overshoots.
+6. **What the chair will drive.** The follower's output runs on another arc than the
+   request while it ramps (another v/ω ratio), and the chair moves from its measured
+   motion towards it. That output, and the arc halfway from the measured motion to it,
+   must pass the stop zone's rule against the obstacle points as the next tick will see
+   them; otherwise the output is scaled down along its arc (:meth:`_check_driven`), so a
+   command the zones accept is not then held by the stop zone.
 
 The envelope keeps its own state (previous command and acceleration, the odometer and
 retrace buffer, the zone stop, the speed-mismatch timers) and is deterministic: the same

@@ -610,6 +610,15 @@ class SafetyEnvelope:
         self._omega, self._a_omega = _jerk_limited(
             self._omega, self._a_omega, w, env.alpha, env.angular_jerk, dt
         )
+        # A target that turns back while the follower still accelerates towards the old
+        # one is passed by up to a jerk step (the acceleration cannot reverse at once):
+        # never beyond a cap, though — the codec would refuse the command, and the chair
+        # would get one more hold instead.
+        v_cap, w_cap = env.v_max, env.omega_max
+        if not -env.v_reverse_max <= self._v <= v_cap:
+            self._v, self._a_v = min(max(self._v, -env.v_reverse_max), v_cap), 0.0
+        if not -w_cap <= self._omega <= w_cap:
+            self._omega, self._a_omega = min(max(self._omega, -w_cap), w_cap), 0.0
         return self._v, self._omega
 
 

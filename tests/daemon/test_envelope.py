@@ -228,6 +228,33 @@ def test_driving_resumes_within_the_caps_when_odometry_reads_over_one():
     assert abs(res.omega) <= cap
 
 
+@pytest.mark.safety("SR-CAP-01")
+def test_a_target_turning_back_near_a_cap_is_not_passed_beyond_it():
+    # found in the demo: the turn rate rising to the cap, then the policy asks for much
+    # less; the jerk-limited follower cannot reverse its acceleration at once and passed
+    # the cap by 2.5e-4 rad/s, a command the codec refuses
+    env = envelope()
+    cap = math.radians(45)
+    w, k = 0.0, 0
+    while cap - w > 0.006:  # ramp up until just short of the cap, still accelerating
+        k += 1
+        res = env.apply(
+            tick(k * DT, odometry=(0.1, w)), Motion(0.1, cap, Source.JOYSTICK), frozenset()
+        )
+        assert res.omega > w
+        w = res.omega
+    omegas = []
+    for j in range(k + 1, k + 60):
+        res = env.apply(
+            tick(j * DT, odometry=(0.1, w)), Motion(0.1, 0.3, Source.JOYSTICK), frozenset()
+        )
+        omegas.append(res.omega)
+        w = res.omega
+    assert max(omegas) <= cap
+    assert omegas[0] > cap - 0.006  # it did go on up first: the case the cap clamps
+    assert omegas[-1] == pytest.approx(0.3)
+
+
 def wall(distance):
     """Every segment sees a wall ``distance`` ahead of the laser (a head-on wall)."""
     angles = [-72, -36, 0, 36, 72]

@@ -18,7 +18,11 @@ of travel of the footprint's fastest point (|v| + |ω|·r, r the bounding radius
 unicycle integration. An obstacle point *collides* at a pose when it lies inside the
 inflated footprint deeper than it did at the start (plus a small tolerance): a point
 the chair already touches stops motion that would press into it, not motion away from
-it. The *free distance* is the travel before the first collision.
+it. The tolerance never reaches past ``limit`` (the envelope passes the inflation less
+the tolerance): each tick starts from the depth reached, so tolerating a few mm of
+pressing per tick would otherwise ratchet a point through the inflation into the
+footprint itself, tick by tick. The *free distance* is the travel before the first
+collision.
 
 **Stopping.** Under a command scaled by s ∈ [0, 1] along the same arc, the fastest point
 travels at most ``s·w·T + s²·(v²/(2a) + ω²·r/(2α))`` before standstill, with ``T`` the
@@ -46,9 +50,13 @@ from .config import Footprint, LaserSettings
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.intp]
 
 #: Depth (m) by which a point must press further into the footprint to count as a collision.
 PRESS_TOLERANCE = 0.005
+#: Added to the bounding radius when deciding which points a sweep looks at, m (for the
+#: rounding of the computed poses; a collision is at least ``PRESS_TOLERANCE`` deep).
+REACH_SLACK = 1e-6
 #: Outline samples per metre of perimeter (at least 16 in all).
 OUTLINE_DENSITY = 40.0
 
@@ -201,27 +209,41 @@ class ObstacleGeometry:
         Returns:
             ``(points, segment)``: (M, 2) points in the chair frame, (M,) segment indices.
         """
-        chunks: list[FloatArray] = []
-        owners: list[FloatArray] = []
-        for reading in readings:
-            if reading.free:
-                continue
-            i = reading.index
-            units, touch = self._units[i], self._touch[i]
-            if reading.widen > 1e-9:  # the heading turned since the reading: widen the window
-                w = self._windows[i]
-                extra = np.array([w.low - reading.widen, w.high + reading.widen])
-                units = np.vstack((units, np.column_stack((np.cos(extra), np.sin(extra)))))
-                touch = np.concatenate(
-                    (touch, self._shape.exit_distance((self._mount[0], self._mount[1]), extra))
-                )
-            # never closer than the outline: "at 0 m" means touching, not inside the chair
-            reach = np.maximum(reading.distance, touch)
-            chunks.append(self._mount + reach[:, None] * units)
-            owners.append(np.full(len(reach), float(i)))
-        if not chunks:
+        chosen = [r for r in readings if not r.free]
+        if not chosen:
             return np.zeros((0, 2)), np.zeros(0)
-        return np.vstack(chunks), np.concatenate(owners)
+        # the extra bearings of every widened window at once (the heading turned since
+        # the reading): its two edges moved out by the turn
+        widened = [r for r in chosen if r.widen > 1e-9]
+        extra_units: FloatArray = np.zeros((0, 2))
+        extra_touch: FloatArray = np.zeros(0)
+        if widened:
+            edges = np.array(
+                [
+                    (self._windows[r.index].low - r.widen, self._windows[r.index].high + r.widen)
+                    for r in widened
+                ]
+            ).ravel()
+            extra_units = np.column_stack((np.cos(edges), np.sin(edges)))
+            extra_touch = self._shape.exit_distance((self._mount[0], self._mount[1]), edges)
+        chunks: list[FloatArray] = []
+        counts: list[int] = []
+        k = 0
+        for reading in chosen:
+            i = reading.index
+            # never closer than the outline: "at 0 m" means touching, not inside the chair
+            reach = np.maximum(reading.distance, self._touch[i])
+            chunks.append(self._mount + reach[:, None] * self._units[i])
+            n = len(reach)
+            if reading.widen > 1e-9:
+                pair = slice(2 * k, 2 * k + 2)
+                reach_e = np.maximum(reading.distance, extra_touch[pair])
+                chunks.append(self._mount + reach_e[:, None] * extra_units[pair])
+                n += 2
+                k += 1
+            counts.append(n)
+        owners = np.repeat(np.array([float(r.index) for r in chosen]), counts)
+        return np.concatenate(chunks), owners
 
 
 def point_speed(v: float, omega: float, radius: float) -> float:
@@ -271,22 +293,81 @@ class Sweep:
 
 
 def sweep(
-    poses: FloatArray, points: FloatArray, owners: FloatArray, shape: Shape, step: float
+    poses: FloatArray,
+    points: FloatArray,
+    owners: FloatArray,
+    shape: Shape,
+    step: float,
+    limit: float = math.inf,
 ) -> Sweep:
-    """Free distance along ``poses`` against obstacle ``points`` (see the module doc)."""
+    """Free distance along ``poses`` against obstacle ``points`` (see the module doc).
+
+    A point collides where it lies deeper than at the start plus ``PRESS_TOLERANCE``,
+    or deeper than ``limit`` (or than at the start, if deeper already): the tolerance
+    does not accumulate over ticks.
+
+    Only the points that can lie inside the shape at some pose are looked at closely
+    (:func:`_within_reach`), and only at the poses whose centre is within the shape's
+    bounding radius of them: a collision means pressing at least ``PRESS_TOLERANCE`` into
+    the shape, which no point farther than the bounding radius from the pose's centre can
+    do. The depths of the remaining (pose, point) pairs are computed exactly as over the
+    whole grid, so the result is the same, bit for bit, at a fraction of the work.
+    """
     if len(points) == 0 or len(poses) < 2:
         return Sweep(math.inf, None, math.inf)
-    x, y = _in_pose_frames(points, poses)
-    depth = shape.depth(x, y)
-    start = np.maximum(depth[0], 0.0)
-    hits = depth[1:] > start[None, :] + PRESS_TOLERANCE
-    rows = np.flatnonzero(hits.any(axis=1))
+    bound = shape.bounding_radius + REACH_SLACK
+    idx = _within_reach(poses, points, bound, step)
+    if len(idx) == 0:
+        return Sweep(math.inf, None, math.inf)
+    near = points[idx]
+    dx = near[None, :, 0] - poses[1:, 0:1]
+    dy = near[None, :, 1] - poses[1:, 1:2]
+    rows, cols = np.nonzero(dx * dx + dy * dy <= bound * bound)
     if len(rows) == 0:
         return Sweep(math.inf, None, math.inf)
-    k = int(rows[0])  # poses[k + 1] is the first colliding pose
-    col = int(np.flatnonzero(hits[k])[0])
+    # the start pose is (0, 0, 0): its frame is the chair's
+    x0, y0 = _in_pose_frames(near, poses[:1])
+    start = np.maximum(shape.depth(x0, y0)[0], 0.0)
+    allowed = np.maximum(np.minimum(start + PRESS_TOLERANCE, limit), start)
+    c, s = np.cos(poses[1:, 2]), np.sin(poses[1:, 2])
+    px, py = dx[rows, cols], dy[rows, cols]
+    cr, sr = c[rows], s[rows]
+    depth = shape.depth(cr * px + sr * py, -sr * px + cr * py)
+    hits = np.flatnonzero(depth > allowed[cols])
+    if len(hits) == 0:
+        return Sweep(math.inf, None, math.inf)
+    first = hits[0]  # (row, col) pairs come in row-major order: the first pose, then column
+    k = int(rows[first])  # poses[k + 1] is the first colliding pose
+    col = int(idx[cols[first]])
     mount_dist = float(np.hypot(points[col, 0], points[col, 1]))
     return Sweep(k * step, int(owners[col]), mount_dist)
+
+
+def _within_reach(poses: FloatArray, points: FloatArray, bound: float, step: float) -> IntArray:
+    """Indices (ascending) of the points that may come within ``bound`` of a pose's centre.
+
+    The centre travels at most the fastest point's travel, ``step`` per pose, so nothing
+    farther than ``bound`` plus the path's length from the start matters. The centres lie
+    on one arc (or line): a point farther from it than ``bound`` plus the largest
+    deviation of a computed centre from it never comes near (triangle inequality).
+    """
+    x, y = points[:, 0], points[:, 1]
+    reach = bound + (len(poses) - 1) * step
+    cx, cy = poses[:, 0], poses[:, 1]
+    end_x, end_y = float(cx[-1]), float(cy[-1])
+    if abs(end_y) < 1e-9:  # (nearly) straight along x
+        dev = float(np.max(np.abs(cy)))
+        off = np.abs(y)
+        slack = bound + dev + 1e-9
+    else:
+        # the arc's centre (0, rho) through the start and the end: x² + (y - rho)² = rho²
+        rho = (end_x * end_x + end_y * end_y) / (2.0 * end_y)
+        dev = float(np.max(np.abs(np.hypot(cx, cy - rho) - abs(rho))))
+        off = np.abs(np.hypot(x, y - rho) - abs(rho))
+        slack = bound + dev + 1e-9 * (1.0 + abs(rho))
+    keep = (x * x + y * y <= reach * reach) & (off <= slack)
+    found: IntArray = np.flatnonzero(keep)
+    return found
 
 
 def stopping_scale(

@@ -177,3 +177,84 @@ def test_reversing_along_the_retrace_buffer_is_not_blind():
     assert not blind_motion(poses, tail_points(shape), shape, behind, 0.02, VIEW)
     sideways = path_poses(-0.2, 0.4, shape.bounding_radius, 0.02, 0.4)
     assert blind_motion(sideways, tail_points(shape), shape, behind, 0.02, VIEW)
+
+
+def _sweep_over_every_pose(poses, points, owners, shape, step):
+    """The sweep as first written: every obstacle point at every pose, no pruning."""
+    dx = points[None, :, 0] - poses[:, 0:1]
+    dy = points[None, :, 1] - poses[:, 1:2]
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    depth = shape.depth(c * dx + s * dy, -s * dx + c * dy)
+    start = np.maximum(depth[0], 0.0)
+    hits = depth[1:] > start[None, :] + 0.005
+    rows = np.flatnonzero(hits.any(axis=1))
+    if len(rows) == 0:
+        return (math.inf, None, math.inf)
+    k = int(rows[0])
+    col = int(np.flatnonzero(hits[k])[0])
+    return (k * step, int(owners[col]), float(np.hypot(points[col, 0], points[col, 1])))
+
+
+@pytest.mark.parametrize("footprint", [CIRCLE, RECT])
+def test_the_pruned_sweep_finds_exactly_what_checking_every_pose_finds(footprint):
+    # the sweep looks closely only at points within reach of the path (issue #9 E1, speed):
+    # on random scenes and arcs — straight, nearly straight, tight, on the spot — its
+    # result must be the full grid's, bit for bit, so decisions do not change
+    rng = np.random.default_rng(2026)
+    shape = Shape.of(footprint, 0.02)
+    radius = shape.bounding_radius
+    arcs = [(0.5, 0.0), (0.3, 1e-9), (0.3, 2e-7), (0.6, 0.05), (0.2, -0.7), (0.05, 0.8), (0.0, 0.5)]
+    found = 0
+    for _ in range(150):
+        pts = rng.uniform(-2.0, 2.5, size=(int(rng.integers(1, 200)), 2))
+        pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > radius * rng.uniform(0.5, 1.1)]
+        owners = rng.integers(0, 5, size=len(pts)).astype(float)
+        for v, w in arcs:
+            poses = path_poses(v, w, radius, 0.02, float(rng.uniform(0.1, 1.5)))
+            got = sweep(poses, pts, owners, shape, 0.02)
+            want = _sweep_over_every_pose(poses, pts, owners, shape, 0.02)
+            assert (got.free, got.segment, got.range) == want
+            found += want[1] is not None
+    assert found > 100  # the scenes do collide, often
+
+
+def _press_greedily(limit: float) -> float:
+    """A driver that, tick after tick, picks the arc that presses a post beside the chair
+    deepest while the sweep still allows it (5 cm short of its first collision, 1 cm a
+    tick); the deepest the post gets into the real footprint, m (negative: clear)."""
+    footprint, shape = Shape.of(CIRCLE), Shape.of(CIRCLE, 0.02)
+    post = np.array([[0.0, -shape.radius]])  # touching the inflated outline, beside the axle
+    deepest = -math.inf
+    for _ in range(300):
+        best = None
+        for v, w in itertools.product((0.05, 0.15, 0.3), np.linspace(-1.0, 1.0, 21)):
+            poses = path_poses(v, w, shape.radius, 0.002, 0.5)
+            free = sweep(poses, post, np.zeros(1), shape, 0.002, limit).free
+            go = min(free - 0.05, 0.01)
+            if go <= 0:
+                continue
+            x, y, th = poses[min(int(go / 0.002), len(poses) - 1)]
+            dx, dy = post[0, 0] - x, post[0, 1] - y
+            moved = np.array(
+                [[math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy]]
+            )
+            depth = float(shape.depth(moved[:, 0], moved[:, 1])[0])
+            if best is None or depth > best[0]:
+                best = (depth, moved)
+        if best is None:
+            break
+        post = best[1]
+        deepest = max(deepest, float(footprint.depth(post[:, 0], post[:, 1])[0]))
+    return deepest
+
+
+@pytest.mark.safety("SR-ZONE-01")
+def test_the_press_tolerance_does_not_ratchet_a_point_into_the_footprint():
+    # issue #9 E1, review doubt (b): a point already inside the inflated outline may be
+    # pressed PRESS_TOLERANCE further per sweep, and each tick starts from the depth
+    # reached. Without a limit, arcs chosen tick after tick carry a post through the
+    # 2 cm inflation into the chair itself (the old rule: 2.8 mm of contact) ...
+    assert _press_greedily(math.inf) > 0.0
+    # ... the envelope's limit (inflation - tolerance, 15 mm) keeps it 5 mm clear
+    deepest = _press_greedily(0.02 - 0.005)
+    assert -0.0051 < deepest < 0.0

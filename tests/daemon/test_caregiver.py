@@ -146,7 +146,7 @@ def test_cli_set_status_watch_policies(chair, tmp_path):
     assert table.returncode == 0, table.stderr
     lines = table.stdout.splitlines()
     assert "laps [laps]" in lines[1]
-    assert len(lines) == 2 + 32 + 1
+    assert len(lines) == 2 + len(shipped_set()[0]) + 1
     assert sum("<- would be picked" in line for line in lines) == 1
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -38,7 +38,9 @@ from .zenoh_helpers import (
 
 PREF = f"paretochair/{CHAIR}/preference/alice"
 MODE = f"paretochair/{CHAIR}/mode/alice"
-FRUGAL = {"laps": 0.0, "power_per_lap": 1.0}
+#: The target whose policy the chair's limits exclude: near the fast end but none of the
+#: config's presets (the first of them is in force at start, so it must stay allowed).
+EXCLUDED_TARGET = {"laps": 0.9, "power_per_lap": 0.1}
 STATUS_KEYS = {
     "contract", "chair_id", "seq", "boot_id", "time", "set_id", "mode", "policy", "target",
     "last_request", "v", "omega", "stop_reason", "stop_reasons", "limited_by", "faults",
@@ -51,7 +53,7 @@ def pick(target: dict[str, float]) -> int:
     return get_selector("nearest").select(pset, validate_preference(pset, target)).index
 
 
-EXCLUDED = pick(FRUGAL)
+EXCLUDED = pick(EXCLUDED_TARGET)
 
 
 @pytest.fixture(scope="module")
@@ -160,7 +162,7 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(daemon, app
 def test_policies_refuses_a_target_the_limits_exclude(daemon, app):
     session, _ = app
     (reply,) = list(
-        session.get(f"paretochair/{CHAIR}/policies?target={json.dumps(FRUGAL)}", timeout=5)
+        session.get(f"paretochair/{CHAIR}/policies?target={json.dumps(EXCLUDED_TARGET)}", timeout=5)
     )
     assert reply.err is not None
     assert f"policy {EXCLUDED} is excluded" in json.loads(reply.err.payload.to_bytes())["error"]
@@ -256,7 +258,7 @@ REFUSED = [
     ),
     pytest.param(_pref(1.0, set_id="0" * 64), "is not the loaded set", id="other-set"),
     pytest.param(
-        json.dumps({"target": FRUGAL, "request_id": "a"}).encode(),
+        json.dumps({"target": EXCLUDED_TARGET, "request_id": "a"}).encode(),
         f"policy {EXCLUDED} is excluded by the clinician's limits",
         id="excluded-policy",
     ),

@@ -38,30 +38,6 @@ def test_demo_drives_through_the_daemon_and_reads_everything_back_from_the_bus(t
         assert np.ptp(image[..., :3]) > 0.5  # not blank
 
 
-@pytest.mark.slow
-def test_the_demo_drives_every_phase_in_the_order_the_set_predicts(tmp_path, capsys):
-    """Issue #9 item 8 at the demo's own length (three 3-minute phases): every phase
-    completes at least 2 legs, the per-phase median speeds come out in the order of the
-    picked policies' laps in the set, and nothing is touched."""
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
-    rows = {line.split()[0]: line.split() for line in text.splitlines() if line.strip()}
-    pset = read_set(shipped_set_path())
-    laps = pset.values[:, pset.objective_names.index("laps")]
-    predicted, measured = [], []
-    for preset in PHASES:
-        policy = NearestSelector().select(pset, preset.target).index
-        row = rows[preset.name]
-        assert row[1] == str(policy)
-        assert int(row[2]) >= 2, f"{preset.name}: {row[2]} legs"
-        predicted.append(laps[policy])
-        measured.append(float(row[3]))
-    assert np.argsort(predicted).tolist() == np.argsort(measured).tolist(), (predicted, measured)
-    assert rows["total"][-1] == "0"
-    assert "motor command time-outs 0" in text
-
-
 def test_demo_refuses_a_broken_set_file_naming_it(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

@@ -38,7 +38,9 @@ LOGIN, PASSWORD = "alice", "correct horse battery"
 #: The ``<user>`` of the keys the web app writes.
 ZENOH_USER = "webapp"
 #: A target whose pick the clinician's limits exclude in every chair the harness starts.
-FRUGAL = {"laps": 0.0, "power_per_lap": 1.0}
+#: The target whose policy the chair's limits exclude: near the fast end but none of the
+#: config's presets (the first of them is in force at start, so it must stay allowed).
+EXCLUDED_TARGET = {"laps": 0.9, "power_per_lap": 0.1}
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 
@@ -49,7 +51,7 @@ def pick(target: dict[str, float]) -> int:
 
 
 #: The policy the chairs' limits exclude.
-EXCLUDED = pick(FRUGAL)
+EXCLUDED = pick(EXCLUDED_TARGET)
 
 
 def chair_kind() -> str:

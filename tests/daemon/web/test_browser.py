@@ -24,7 +24,7 @@ from ..memport import shipped_set
 from ..zenoh_helpers import CHAIR, ROOT, free_port, loopback
 from .harness import (
     EXCLUDED,
-    FRUGAL,
+    EXCLUDED_TARGET,
     LOGIN,
     PASSWORD,
     WebApp,
@@ -222,7 +222,7 @@ def test_a_refused_preference_is_shown_with_the_chairs_reason(browser, app, chai
     browser.find_element(By.ID, f"policy-{EXCLUDED}").click()
     wait(browser, lambda d: "cannot be chosen" in text(d, "preview"))
     # a target whose pick the clinician's limits exclude: warned, then refused by the chair
-    for name, value in FRUGAL.items():
+    for name, value in EXCLUDED_TARGET.items():
         browser.find_element(By.ID, f"slider-{name}").send_keys(
             Keys.END if value == 1.0 else Keys.HOME
         )

@@ -18,7 +18,7 @@ from paretochair.daemon.zenoh_config import ClientSettings
 
 from ..memport import shipped_set
 from ..zenoh_helpers import CHAIR, free_port, loopback
-from .harness import EXCLUDED, FRUGAL, ChairHandle, pick
+from .harness import EXCLUDED, EXCLUDED_TARGET, ChairHandle, pick
 
 FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
@@ -84,7 +84,7 @@ def test_the_link_follows_the_chair_through_a_restart(tmp_path):
             assert done.status.policy == pick(FAST)
             assert done.request_id == "web/alice/r2"
             with pytest.raises(RequestRefusedError, match="clinician's limits"):
-                link.apply(PreferencePayload(target=FRUGAL, request_id="r3"), "alice", 5.0)
+                link.apply(PreferencePayload(target=EXCLUDED_TARGET, request_id="r3"), "alice", 5.0)
             boot = status["boot_id"]
             # a daemon that has run for a while, so that its times are beyond the new one's
             old_end = events.wait_for(lambda k, d: k == "status" and d["time"] > 5.0)["time"]

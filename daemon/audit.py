@@ -17,7 +17,9 @@ the log was opened (a gap means lines were lost).
 
 Cost to the caller (:meth:`AuditLog.record`): the fields are serialised to JSON in the
 caller's thread (so later changes to a mutable value cannot race the writer) and put on a
-bounded queue without waiting; a writer thread does every disk operation. When the queue
+bounded :class:`queue.SimpleQueue` (C code: no Python-level lock, so a caller — the
+control loop — never waits for another caller or the writer that was descheduled while
+holding one); a writer thread does every disk operation. When the queue
 is full the event is dropped and counted (:attr:`AuditLog.dropped`), and the writer then
 records an ``audit.dropped`` line with the count, so a loss is visible in the log itself.
 ``record`` never raises.
@@ -43,6 +45,7 @@ import os
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -140,20 +143,22 @@ class AuditLog:
         self._backups = backups
         self._clock = clock
         self._fsync_interval = fsync_interval
-        self._queue: queue.Queue[object] = queue.Queue(queue_size)
-        self._lock = threading.Lock()
+        self._queue: queue.SimpleQueue[object] = queue.SimpleQueue()
+        self._queue_size = queue_size
+        # Losses seen by callers (None: queue full or log closed; else the error), folded
+        # into the counters by the writer: callers share no lock with anyone.
+        self._losses: deque[str | None] = deque()
+        self._lock = threading.Lock()  # the writer's counters against close()
         self._closed = False
         self._fd = -1
         self._size = 0
         self._seq = 0
         self._unsynced = False
         self._dropped_reported = 0
-        self.dropped = 0
-        """Events lost: the queue was full, the log was closed, or the disk refused them."""
+        self._dropped = 0
         self.written = 0
         """Lines written (including the log's own)."""
-        self.errors = 0
-        """Disk errors met by the writer (each loses at most the line it was writing)."""
+        self._errors = 0
         self.last_error: str | None = None
         """The most recent disk error, or None."""
         torn = self._open()  # at start-up, in the caller: a bad path is an error now
@@ -162,6 +167,17 @@ class AuditLog:
         self.record("audit.open", path=str(self.path), torn_tail=torn > 0)
         if torn:
             self.record("audit.torn_tail", bytes=torn, file=str(self.path))
+
+    @property
+    def dropped(self) -> int:
+        """Events lost: the queue was full, the log was closed, or the disk refused them."""
+        return self._dropped + len(self._losses)
+
+    @property
+    def errors(self) -> int:
+        """Errors met: the disk's (each loses at most the line being written) and events
+        that could not be encoded."""
+        return self._errors + sum(1 for loss in list(self._losses) if loss is not None)
 
     # ----------------------------------------------------------------- callers
 
@@ -179,18 +195,16 @@ class AuditLog:
         """
         try:
             item = _Event(time.time(), self._now(), str(event), _encode(fields))
-            if self._closed:
+            # The bound is checked before the put: callers racing each other may overshoot
+            # it by one each.
+            if self._closed or self._queue.qsize() >= self._queue_size:
                 raise queue.Full
-            self._queue.put_nowait(item)
+            self._queue.put(item)  # never waits: SimpleQueue is unbounded
         except queue.Full:
-            with self._lock:
-                self.dropped += 1
+            self._losses.append(None)
             return False
         except Exception as err:  # a clock or a field that fails: the caller must not
-            with self._lock:
-                self.dropped += 1
-                self.errors += 1
-                self.last_error = f"record({event!r}): {type(err).__name__}: {err}"
+            self._losses.append(f"record({event!r}): {type(err).__name__}: {err}")
             return False
         return True
 
@@ -205,10 +219,7 @@ class AuditLog:
         if self._closed:
             return False
         done = threading.Event()
-        try:
-            self._queue.put(_Flush(done), timeout=timeout)
-        except queue.Full:
-            return False
+        self._queue.put(_Flush(done))
         return done.wait(timeout)
 
     def close(self, timeout: float = 5.0) -> None:
@@ -217,10 +228,9 @@ class AuditLog:
             if self._closed:
                 return
             self._closed = True
-        # A full queue here means the writer is stuck on the disk: the join times out and
-        # the (daemon) thread dies with the process.
-        with contextlib.suppress(queue.Full):
-            self._queue.put(_STOP, timeout=timeout)
+        # A writer stuck on the disk: the join times out and the (daemon) thread dies with
+        # the process.
+        self._queue.put(_STOP)
         self._thread.join(timeout)
         late = 0  # recorded while closing, behind the stop mark: lost, so counted
         while True:
@@ -230,7 +240,8 @@ class AuditLog:
                 break
             late += isinstance(item, _Event)
         with self._lock:
-            self.dropped += late
+            self._fold_losses()
+            self._dropped += late
 
     def __enter__(self) -> AuditLog:
         return self
@@ -273,10 +284,20 @@ class AuditLog:
                 self._report_dropped()
                 self._write(item)
 
+    def _fold_losses(self) -> None:
+        """Move the callers' losses into the counters (the writer; close, after it)."""
+        while self._losses:
+            loss = self._losses.popleft()
+            self._dropped += 1
+            if loss is not None:
+                self._errors += 1
+                self.last_error = loss
+
     def _report_dropped(self) -> None:
         with self._lock:
-            lost = self.dropped - self._dropped_reported
-            self._dropped_reported = self.dropped
+            self._fold_losses()
+            lost = self._dropped - self._dropped_reported
+            self._dropped_reported = self._dropped
         if lost > 0:
             self._write(_Event(time.time(), self._now(), "audit.dropped", _encode({"count": lost})))
 
@@ -294,8 +315,8 @@ class AuditLog:
         except OSError as err:
             self._close_fd()  # reopened for the next line
             with self._lock:
-                self.errors += 1
-                self.dropped += 1
+                self._errors += 1
+                self._dropped += 1
                 self._dropped_reported += 1  # lost to the disk, not to the queue
                 self.last_error = f"{self.path}: {type(err).__name__}: {err}"
             return
@@ -348,7 +369,7 @@ class AuditLog:
                 os.fsync(self._fd)
             except OSError as err:
                 with self._lock:
-                    self.errors += 1
+                    self._errors += 1
                     self.last_error = f"{self.path}: fsync: {err}"
         self._unsynced = False
 

@@ -71,28 +71,33 @@ Observer = Callable[[TickReport], None]
 
 
 class RequestQueue:
-    """Requests from the control port to the loop: thread-safe, bounded, drained per tick."""
+    """Requests from the control port to the loop: bounded, drained per tick, lock-free.
+
+    Callers append, the loop pops (``collections.deque``'s ``append`` and ``popleft`` are
+    atomic): the loop never waits for a caller, whatever the caller is doing. The bound
+    is checked before appending, so callers racing each other may overshoot it by one
+    each.
+    """
 
     def __init__(self, limit: int = MAX_QUEUED) -> None:
         """Hold at most ``limit`` requests between two ticks."""
-        self._lock = threading.Lock()
         self._items: deque[Request] = deque()
         self._limit = limit
 
     def put(self, request: Request) -> bool:
         """Queue ``request``; False (nothing queued) when the queue is full."""
-        with self._lock:
-            if len(self._items) >= self._limit:
-                return False
-            self._items.append(request)
-            return True
+        if len(self._items) >= self._limit:
+            return False
+        self._items.append(request)
+        return True
 
     def drain(self) -> tuple[Request, ...]:
         """Everything queued, oldest first."""
-        with self._lock:
-            items = tuple(self._items)
-            self._items.clear()
-            return items
+        items = self._items
+        out = []
+        while items:
+            out.append(items.popleft())  # only the loop (or a swap from it) pops
+        return tuple(out)
 
 
 class ControlLoop:

@@ -7,6 +7,16 @@ limits, and either refused with a reason or queued for the control loop, which a
 it at its next tick (a preference at the next policy step after the dwell). Nothing here
 waits for the loop, and the loop never waits for a caller.
 
+Threads, by construction: the callers and the loop share no lock. The loop publishes
+a frozen :class:`PortView` (the mode in force and the newest status) with one reference
+assignment per tick, which callers only read; callers only append notes (a request's
+fate, a refused message, a shed count) to a ``collections.deque`` (``append`` and
+``popleft`` are atomic), which the loop drains at its next tick and folds into the
+status: it is the only writer of every counter. The one lock left, the *gate* between a
+preference's check and its queueing, is taken by callers only; the loop merely tries it
+(``blocking=False``) for a set swap and tries again at the next tick. A caller
+descheduled anywhere — holding whatever it can hold — therefore never delays a tick.
+
 The loop hands every tick to :meth:`DaemonPort.observe`. A new
 :class:`~paretochair.daemon.contract.StatusPayload` is built when something a user cares
 about changed (mode, policy, target, stops, faults, the last request, ...) or at least
@@ -22,7 +32,9 @@ import math
 import threading
 import time
 import uuid
+from collections import deque
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ..drivers.messages import Mode
@@ -68,6 +80,28 @@ class NoAudit:
 StatusCallback = Callable[[StatusPayload], None]
 
 
+@dataclass(frozen=True)
+class PortView:
+    """What the control loop shows its callers, replaced (never changed) once per tick."""
+
+    mode: Mode
+    """The mode in force (a mode request is checked against it)."""
+    status: StatusPayload | None
+    """The newest status (None before the first tick)."""
+
+
+@dataclass(frozen=True)
+class _Note:
+    """A caller's news for the loop: the fate of a request, a refusal, messages shed."""
+
+    last_request: LastRequest | None = None
+    """A request decided by the caller (the new ``last_request``)."""
+    rejected: Rejected | None = None
+    """A refusal (counted in ``rejected``, the new ``last_rejected``)."""
+    shed: int = 0
+    """Messages dropped by rate limiting."""
+
+
 class DaemonPort:
     """See the module docstring.
 
@@ -111,15 +145,19 @@ class DaemonPort:
         self._audit = audit if audit is not None else NoAudit()
         self._interval = status_interval
         self._wall = wall
-        self._lock = threading.Lock()
-        self._callbacks: list[StatusCallback] = []
+        # Callers append, the loop pops: no lock (deque's append and popleft are atomic).
+        # Unbounded, but fed at most at the link's per-key rate (its mailbox) and drained
+        # every tick.
+        self._notes: deque[_Note] = deque()
+        self._view = PortView(Mode.MANUAL, None)
+        self._registering = threading.Lock()  # on_status callers only, never the loop
+        self._callbacks: tuple[StatusCallback, ...] = ()
+        # Written by the loop only (observe, swap_set):
         self._rejected = 0
         self._shed = 0
         self._last_rejected: Rejected | None = None
         self._last_request: LastRequest | None = None
-        self._mode = Mode.MANUAL
         self._seq = 0
-        self._status: StatusPayload | None = None
         self._key: tuple[object, ...] | None = None
         self._next_publish = 0.0
         self._t0: float | None = None
@@ -151,8 +189,7 @@ class DaemonPort:
     def request_mode(self, user: str, payload: ModePayload, origin: str) -> RequestOutcome:
         """Queue a mode request if it lowers authority; refuse it otherwise."""
         wanted = Mode(payload.mode)
-        with self._lock:
-            current = self._mode
+        current = self._view.mode
         reason = self._refusal
         if reason is None and AUTHORITY[wanted] >= AUTHORITY[current]:
             reason = (
@@ -190,17 +227,20 @@ class DaemonPort:
         **fields: Any,
     ) -> RequestOutcome:
         accepted = reason is None
-        with self._lock:
-            self._last_request = LastRequest(
-                kind=kind,  # type: ignore[arg-type]
-                user=user,
-                request_id=request_id,
-                accepted=accepted,
-                reason=reason,
+        self._notes.append(
+            _Note(
+                last_request=LastRequest(
+                    kind=kind,  # type: ignore[arg-type]
+                    user=user,
+                    request_id=request_id,
+                    accepted=accepted,
+                    reason=reason,
+                ),
+                rejected=None
+                if accepted
+                else Rejected(key=f"{kind}/{user}", reason=reason or ""),
             )
-            if not accepted:
-                self._rejected += 1
-                self._last_rejected = Rejected(key=f"{kind}/{user}", reason=reason or "")
+        )
         self._audit.record(
             f"{kind}_request",
             user=user,
@@ -213,23 +253,19 @@ class DaemonPort:
         return RequestOutcome(accepted, reason)
 
     def record_rejected(self, key: str, reason: str) -> None:
-        """Count a message refused before it reached the port."""
-        with self._lock:
-            self._rejected += 1
-            self._last_rejected = Rejected(key=key, reason=reason)
+        """Count a message refused before it reached the port (in the status from the
+        next tick on)."""
+        self._notes.append(_Note(rejected=Rejected(key=key, reason=reason)))
         self._audit.record("rejected_message", key=key, reason=reason)
 
     def record_shed(self, count: int) -> None:
-        """Count messages dropped by rate limiting."""
-        with self._lock:
-            self._shed += count
+        """Count messages dropped by rate limiting (in the status from the next tick on)."""
+        self._notes.append(_Note(shed=count))
 
     def reload_refused(self, reason: str) -> None:
         """Show a refused reload in the status: ``last_rejected`` ``{"key": "reload", ...}``,
         counted in ``rejected`` (the caller audits the reload itself)."""
-        with self._lock:
-            self._rejected += 1
-            self._last_rejected = Rejected(key="reload", reason=reason)
+        self._notes.append(_Note(rejected=Rejected(key="reload", reason=reason)))
 
     # ------------------------------------------------------------------ set swap
 
@@ -258,14 +294,14 @@ class DaemonPort:
         finally:
             self._gate.release()
         for request in stale:
-            with self._lock:
-                self._last_request = LastRequest(
-                    kind="preference",
-                    user=request.user,
-                    request_id=request.request_id,
-                    accepted=False,
-                    reason=reason,
-                )
+            # the loop's own state: swap_set runs in the loop
+            self._last_request = LastRequest(
+                kind="preference",
+                user=request.user,
+                request_id=request.request_id,
+                accepted=False,
+                reason=reason,
+            )
             self._audit.record(
                 "preference_applied",
                 user=request.user,
@@ -279,8 +315,8 @@ class DaemonPort:
 
     def on_status(self, callback: StatusCallback) -> None:
         """Call ``callback`` with every new status (from the loop's thread)."""
-        with self._lock:
-            self._callbacks.append(callback)
+        with self._registering:
+            self._callbacks = (*self._callbacks, callback)
 
     def status(self) -> StatusPayload:
         """The newest status.
@@ -288,63 +324,77 @@ class DaemonPort:
         Raises:
             RuntimeError: before the first tick.
         """
-        with self._lock:
-            status = self._status
+        status = self._view.status
         if status is None:
             raise RuntimeError("the control loop has not ticked yet")
         return status
 
+    @property
+    def view(self) -> PortView:
+        """What the loop published at its latest tick (read without waiting)."""
+        return self._view
+
     def observe(self, report: TickReport) -> None:
-        """Fold one tick into the status; publish it when it changed or is due."""
+        """Fold one tick and the callers' notes into the status; publish it when it
+        changed or is due. Takes no lock and waits for nothing."""
         d = report.decision
         if self._t0 is None:
             self._t0 = d.now
         extra = self._extra_faults()
         set_id = self._runner_id()
-        with self._lock:
-            self._mode = d.mode
-            for outcome in d.outcomes:
-                self._last_request = LastRequest(
-                    kind=outcome.kind,  # type: ignore[arg-type]
-                    user=outcome.user,
-                    request_id=outcome.request_id,
-                    accepted=outcome.accepted,
-                    reason=outcome.reason,
-                )
-                if not outcome.accepted:
-                    self._rejected += 1
-                    self._last_rejected = Rejected(
-                        key=f"{outcome.kind}/{outcome.user}", reason=outcome.reason or ""
-                    )
-            key = (
-                d.mode,
-                d.policy,
-                d.target,
-                d.stops,
-                d.limited_by,
-                d.faults,
-                extra,
-                set_id,
-                d.latched,
-                self._last_request,
-                self._rejected,
-                self._last_rejected,
+        self._take_notes()
+        for outcome in d.outcomes:
+            self._last_request = LastRequest(
+                kind=outcome.kind,  # type: ignore[arg-type]
+                user=outcome.user,
+                request_id=outcome.request_id,
+                accepted=outcome.accepted,
+                reason=outcome.reason,
             )
+            if not outcome.accepted:
+                self._rejected += 1
+                self._last_rejected = Rejected(
+                    key=f"{outcome.kind}/{outcome.user}", reason=outcome.reason or ""
+                )
+        key = (
+            d.mode,
+            d.policy,
+            d.target,
+            d.stops,
+            d.limited_by,
+            d.faults,
+            extra,
+            set_id,
+            d.latched,
+            self._last_request,
+            self._rejected,
+            self._last_rejected,
+        )
         self._audit_tick(report)
         wall = self._wall()
         if key == self._key and wall < self._next_publish:
-            return
+            return  # the mode is in the key: the view is still right
         self._key = key
         self._next_publish = wall + self._interval
         status = self._build(report, extra)
-        with self._lock:
-            self._status = status
-            callbacks = list(self._callbacks)
-        for callback in callbacks:
+        self._view = PortView(d.mode, status)  # one reference: what callers read
+        for callback in self._callbacks:
             try:
                 callback(status)
             except Exception:
                 log.exception("a status callback failed")
+
+    def _take_notes(self) -> None:
+        """Fold the callers' notes in, oldest first (the loop's thread)."""
+        notes = self._notes
+        while notes:
+            note = notes.popleft()  # only the loop pops: never empty here
+            if note.last_request is not None:
+                self._last_request = note.last_request
+            if note.rejected is not None:
+                self._rejected += 1
+                self._last_rejected = note.rejected
+            self._shed += note.shed
 
     def _audit_tick(self, report: TickReport) -> None:
         d = report.decision
@@ -378,11 +428,10 @@ class DaemonPort:
         d, inp = report.decision, report.inputs
         runner = self._runner()
         battery = inp.battery
-        with self._lock:
-            self._seq += 1
-            seq = self._seq
-            last_request, rejected, shed = self._last_request, self._rejected, self._shed
-            last_rejected = self._last_rejected
+        self._seq += 1
+        seq = self._seq
+        last_request, rejected, shed = self._last_request, self._rejected, self._shed
+        last_rejected = self._last_rejected
         return StatusPayload(
             chair_id=self.chair_id,
             seq=seq,

@@ -28,7 +28,10 @@ so shedding older ones never loses the last word of a sender Zenoh let through.
 Threads: the Zenoh callbacks only copy a sample into the mailbox (they never call Zenoh,
 never call the port and never wait); ``paretochair-zenoh-rx`` validates and calls the
 port; ``paretochair-zenoh-status`` publishes; ``paretochair-zenoh-query`` answers queries.
-Nothing the caller of the port does (the control loop) ever waits on this module, and
+The control loop touches this module in two places, neither of which waits or calls
+Zenoh: ``port.on_status`` hands a status to a lock-free one-slot channel
+(:class:`_StatusSlot`), and :meth:`RemoteLink.last_fault` reads flags the status thread
+keeps (it is the one that asks Zenoh whether the session is closed). And
 :meth:`RemoteLink.close` always closes the session, so the interpreter never hangs.
 """
 
@@ -39,6 +42,7 @@ import dataclasses
 import json
 import logging
 import math
+import queue
 import threading
 import time
 import urllib.parse
@@ -249,31 +253,44 @@ class _Mailbox:
 
 
 class _StatusSlot:
-    """A one-slot channel: ``put`` (the loop's thread) replaces; ``get`` waits."""
+    """A one-slot channel from the control loop to the status thread, without a lock.
+
+    ``put`` (the loop) stores the newest status with one reference assignment and drops
+    a wake-up token into a :class:`queue.SimpleQueue` (C code: never waits, never holds a
+    lock the status thread could hold while descheduled). ``get`` (the status thread)
+    returns the newest status it has not returned yet; it never clears the slot, so a
+    ``put`` racing it is never lost (it is returned by the next ``get``).
+    """
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._ready = threading.Condition(self._lock)
+        self._wake: queue.SimpleQueue[bool] = queue.SimpleQueue()
         self._status: StatusPayload | None = None
+        self._taken: StatusPayload | None = None
         self._closed = False
 
     def put(self, status: StatusPayload) -> None:
-        # Called from the control loop: a lock held for two assignments, never a wait.
-        with self._lock:
-            self._status = status
-            self._ready.notify()
+        self._status = status
+        if self._wake.qsize() < 2:  # a token is waiting already: no need for more
+            self._wake.put(True)
 
     def get(self, timeout: float) -> StatusPayload | None:
-        with self._lock:
-            if self._status is None and not self._closed and timeout > 0:
-                self._ready.wait(timeout)
-            status, self._status = self._status, None
-            return status
+        if self._status is self._taken and not self._closed and timeout > 0:
+            with contextlib.suppress(queue.Empty):
+                self._wake.get(timeout=timeout)
+        while True:  # the tokens of what is returned now
+            try:
+                self._wake.get_nowait()
+            except queue.Empty:
+                break
+        status = self._status
+        if status is self._taken:
+            return None
+        self._taken = status
+        return status
 
     def close(self) -> None:
-        with self._lock:
-            self._closed = True
-            self._ready.notify_all()
+        self._closed = True
+        self._wake.put(True)
 
 
 # --------------------------------------------------------------------------- the link
@@ -319,6 +336,7 @@ class RemoteLink:
         self._shed_reported = 0
         self._publish_failures = 0
         self._alive_token: Any = None
+        self._zenoh_closed = False  # the status thread asks Zenoh; the loop reads this
         self._n = _Counts()
 
     # ----------------------------------------------------------------- lifecycle
@@ -430,18 +448,24 @@ class RemoteLink:
     def fault(self) -> str | None:
         """Why the link is not serving the contract now, or None while it is.
 
-        Cheap enough for every control tick: it reads flags and asks whether the link's
-        threads are alive (a thread that died on an unexpected error), whether Zenoh
-        closed the session, and whether the latest status publications all failed.
+        Asks Zenoh whether it closed the session (a call into Zenoh): not for the control
+        loop, which reads :meth:`last_fault` instead.
+        """
+        self._zenoh_closed = self._session_closed()
+        return self.last_fault()
+
+    def last_fault(self) -> str | None:
+        """:meth:`fault` as of the status thread's latest look at the session (at least
+        every ``status_period``), without calling Zenoh: for every control tick.
+
+        It reads flags and asks whether the link's threads are alive (a thread that died
+        on an unexpected error) and whether the latest status publications all failed.
         """
         if self._closed:
             return "the Zenoh link is closed"
         if not self._opened or self._session is None or self._alive_token is None:
             return "the Zenoh session is not open"
-        try:
-            if self._session.is_closed():
-                return "Zenoh closed the session"
-        except Exception:  # a session Zenoh no longer knows is a closed one
+        if self._zenoh_closed:
             return "Zenoh closed the session"
         dead = [t.name for t in self._threads if not t.is_alive()]
         if dead:
@@ -449,6 +473,15 @@ class RemoteLink:
         if self._publish_failures >= PUBLISH_FAILURES:
             return f"the last {self._publish_failures} status publications failed"
         return None
+
+    def _session_closed(self) -> bool:
+        session = self._session
+        if session is None:
+            return False
+        try:
+            return bool(session.is_closed())
+        except Exception:  # a session Zenoh no longer knows is a closed one
+            return True
 
     def stats(self) -> LinkStats:
         """A snapshot of the counters."""
@@ -526,6 +559,7 @@ class RemoteLink:
             status = self._slot.get(timeout=max(0.0, last + period - self._clock()))
             if self._stop.is_set():
                 return
+            self._zenoh_closed = self._session_closed()  # for last_fault, off the loop
             # Coalesce: wait out the spacing, then publish the newest status there is.
             gap = last + spacing - self._clock()
             if gap > 0 and self._stop.wait(gap):

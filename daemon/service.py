@@ -449,7 +449,8 @@ class Daemon:
         opened, or the link stopped serving) and ``audit`` (the audit log could not be
         opened, or a line was lost to the disk). Cheap: called every tick."""
         zenoh = self._remote and (
-            self.link_error is not None or (self.link is not None and self.link.fault() is not None)
+            self.link_error is not None
+            or (self.link is not None and self.link.last_fault() is not None)
         )
         own = self._own_audit
         audit = self._audit_error is not None or (own is not None and own.errors > 0)
@@ -464,7 +465,7 @@ class Daemon:
         link = self.link
         if link is None:
             return "zenoh opening"
-        fault = link.fault()
+        fault = link.last_fault()
         if fault is not None:
             return f"zenoh down: {fault}"
         settings = link.settings

@@ -22,9 +22,11 @@ way:
   send included), STATUS= when the mode, the set, Zenoh, the stop reason or a pending
   reload changes; STOPPING=1 from :meth:`Daemon.request_stop`; RELOADING=1 ... READY=1
   around :meth:`Daemon.reload`.
-- **Reload** (SIGHUP, :meth:`Daemon.reload`): the config, the limits and the set are read
-  and checked in the caller's thread, and swapped in by the loop at the first tick at
-  standstill (:mod:`.reload` says what a reload may change).
+- **Reload** (SIGHUP, :meth:`Daemon.request_reload`): the config, the limits and the set
+  are read and checked in a thread of their own (``paretochair-reload``), so that a slow
+  reload never holds up the signal thread and a SIGTERM behind it, and swapped in by the
+  loop at the first tick at standstill (:mod:`.reload` says what a reload may change); a
+  stop abandons a reload still being checked.
 - **The audit log** (:class:`~.audit.AuditLog`, the port's sink): every request and its
   fate, every stop, start, reload, Zenoh's state and the exit.
 
@@ -295,6 +297,9 @@ class Daemon:
         self._link_thread: threading.Thread | None = None
         self._pending: ReloadPlan | None = None
         self._pending_lock = threading.Lock()
+        self._reloader: threading.Thread | None = None
+        self._reload_again = False
+        self._reload_lock = threading.Lock()
         self._closers: list[threading.Thread] = []
         self._ready = False
         self._status_key: tuple[object, ...] | None = None
@@ -638,11 +643,39 @@ class Daemon:
 
     # ------------------------------------------------------------------ reload
 
-    def reload(self) -> str | None:
-        """Re-read the config and the Pareto set (SIGHUP); swap them at standstill.
+    def request_reload(self) -> None:
+        """Begin a reload (SIGHUP) in the ``paretochair-reload`` thread; return at once.
 
-        Called from a thread other than the loop's (``paretochair run``'s signal thread):
-        the files are read and checked here — the same checks as at start (the limits,
+        For the signal thread: it never waits for the files, so a SIGTERM right behind a
+        SIGHUP stops the chair at once. A request while a reload is being checked runs
+        one more reload after it (the files may have changed meanwhile).
+        """
+        with self._reload_lock:
+            if self._reloader is not None and self._reloader.is_alive():
+                self._reload_again = True
+                return
+            self._reloader = threading.Thread(
+                target=self._run_reloads, name="paretochair-reload", daemon=True
+            )
+            self._reloader.start()
+
+    def _run_reloads(self) -> None:
+        while True:
+            try:
+                self.reload()
+            except Exception:  # pragma: no cover - reload() reports its own failures
+                log.exception("reload failed")
+            with self._reload_lock:
+                again, self._reload_again = self._reload_again, False
+                if not again or self._stop_reason is not None or self._closed:
+                    self._reloader = None
+                    return
+
+    def reload(self) -> str | None:
+        """Re-read the config and the Pareto set; swap them at standstill.
+
+        Called from a thread other than the loop's (:meth:`request_reload`'s, or a
+        test's): the files are read and checked here — the same checks as at start (the limits,
         the stopping budget, the set against this chair) — and a refused reload changes
         nothing. An accepted one is swapped in by the loop at the first tick at
         standstill (:meth:`_try_swap`); a newer reload replaces one still waiting.
@@ -665,13 +698,23 @@ class Daemon:
             self.audit.record("reload", stage="refused", reason=reason)
             self.notifier.ready(f"reload refused, nothing changed: {reason}")
             return reason
+        if self._stop_reason is not None:  # a stop came while the files were read
+            self.audit.record("reload", stage="abandoned", reason="the daemon is stopping")
+            return "the daemon is stopping"
         if plan is None:
             self.audit.record("reload", stage="unchanged")
             self.notifier.ready("reload: nothing changed")
             return None
+        replaced = stopping = False
         with self._pending_lock:
-            replaced = self._pending is not None
-            self._pending = plan
+            if self._stop_reason is not None:  # ... or just now
+                stopping = True
+            else:
+                replaced = self._pending is not None
+                self._pending = plan
+        if stopping:
+            self.audit.record("reload", stage="abandoned", reason="the daemon is stopping")
+            return "the daemon is stopping"
         self.audit.record(
             "reload",
             stage="validated",

@@ -355,7 +355,7 @@ def _daemon_handlers(daemon: Daemon) -> dict[signal.Signals, SignalHandler]:
         daemon.request_stop(sig.name)
 
     def reload(sig: signal.Signals) -> None:
-        daemon.reload()
+        daemon.request_reload()  # checked in a thread of its own: SIGTERM is never behind it
 
     return {signal.SIGTERM: stop, signal.SIGINT: stop, signal.SIGHUP: reload}
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,7 +21,10 @@ from typing import Any
 import pytest
 import zenoh
 
-from paretochair.daemon.config import load_config
+from paretochair.daemon.audit import read_audit
+from paretochair.daemon.commands.run import SignalThread
+from paretochair.daemon.commands.run import _daemon_handlers as daemon_handlers
+from paretochair.daemon.config import LoadedConfig, load_config
 from paretochair.daemon.contract import StatusPayload
 from paretochair.daemon.remote import RemoteLink
 from paretochair.daemon.service import Daemon
@@ -141,3 +146,62 @@ def test_the_loop_ticks_on_while_a_paused_thread_holds_every_lock_of_the_zenoh_s
         )
     assert done.last_request is not None and done.last_request.accepted
     assert done.rejected >= 1  # the malformed ones held up in the mailbox were refused
+
+
+def test_sigterm_during_a_slow_reload_stops_the_chair_without_waiting_for_it(
+    tmp_path: Any,
+) -> None:
+    # Real signals through paretochair run's signal thread; the reload's reading of the
+    # files is held until the chair has stopped (a slow disk, a huge set file).
+    world = load_world("shuttle-run")
+    path = write_config(tmp_path, chair=chair_of(world))
+    reading, finish = threading.Event(), threading.Event()
+
+    def slow_config() -> LoadedConfig:
+        reading.set()
+        finish.wait(PATIENCE)
+        return load_config(path)
+
+    chair = InProcessChair(world, HilConfig(joystick="none", speed=math.inf), 0.02)
+    try:
+        daemon = Daemon(
+            load_config(path), bus=chair.daemon_bus(), simulation=True, reload_config=slow_config
+        )
+    except BaseException:
+        chair.close()
+        raise
+    r = Rig(chair, daemon)
+    r.at(0.3, lambda: chair.node.hold_estop_reset(0.3), "reset key")
+    try:
+        with SignalThread() as signals:
+            signals.handle(daemon_handlers(daemon))
+            r.run(1.0)
+            os.kill(os.getpid(), signal.SIGHUP)
+            assert reading.wait(PATIENCE)  # the reload is reading its files
+            before = daemon.loop.ticks
+            os.kill(os.getpid(), signal.SIGTERM)
+            _wait(daemon.loop.done.is_set, "the loop to stop")
+            stopped_while_reading = not finish.is_set()
+            ticks = daemon.loop.ticks - before
+            finish.set()
+        assert stopped_while_reading
+        # At standstill already: the hold ramp is done at once, then the three final holds.
+        assert ticks <= 5
+        assert daemon.loop.controller.envelope.at_standstill()
+        _wait(
+            lambda: any(
+                e == "reload" and f.get("stage") == "abandoned" for e, f in _audit(daemon)
+            ),
+            "the reload to be abandoned",
+        )
+        assert daemon.reloads == 0
+    finally:
+        finish.set()
+        close(r)
+
+
+def _audit(daemon: Daemon) -> list[tuple[str, dict[str, Any]]]:
+    audit = daemon._own_audit
+    assert audit is not None
+    audit.flush()
+    return [(rec.event, dict(rec.fields)) for rec in read_audit(audit.path).records]

@@ -52,6 +52,15 @@ def _timing(t: CommandTiming | None) -> str:
     )
 
 
+def _verdict(flood: CommandTiming, idle: CommandTiming | None) -> str:
+    if idle is not None and late(idle) > 0:
+        return (
+            f"this machine misses {DEADLINE * 1e3:.0f} ms with no flood: "
+            "the flood's figure cannot be judged here"
+        )
+    return "no deadline miss under the flood" if late(flood) == 0 else "DEADLINE MISSES"
+
+
 def bench_flood(smoke: bool) -> None:
     seconds = 1.0 if smoke else 10.0
     with tempfile.TemporaryDirectory(prefix="bench-service-") as tmp:
@@ -68,6 +77,7 @@ def bench_flood(smoke: bool) -> None:
         (f"at the chair, > {DEADLINE * 1e3:.0f} ms late: flood", _timing(f.timing), ""),
         (f"at the chair, > {DEADLINE * 1e3:.0f} ms late: idle", _timing(f.idle), "just before"),
         ("motor controller time-outs", "0" if "command timeouts 0" in f.output else "SOME", ""),
+        ("verdict", _verdict(f.timing, f.idle), ""),
     ]
     print_table(
         f"the real daemon (--sim-speed 1) under 10,000 msg/s for {seconds:g} s",

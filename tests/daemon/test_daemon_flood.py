@@ -2,8 +2,14 @@
 ``--sim-speed 1`` (issue 10). Zenoh sheds most before Python, the link's mailbox most of
 the rest; the last valid preference ends in force and the chair was commanded throughout.
 
-How late the commands went out is measured, not asserted here (a shared CI machine is no
-timing reference): the test prints the figures, ``bench/bench_service.py`` reports them.
+No command may reach the chair more than 5 ms late during the flood (a deadline miss),
+read from the simulated chair's frame log: per 20 ms tick, from the clock frame that
+made it due (stamped by the simulator right after sending it) to its command frame
+(stamped by the bus as the daemon sends it). A shared CI
+machine may not hold 5 ms with no flood at all, so an idle stretch of the same length
+just before the flood is the control: when the control itself has late commands, the
+machine cannot judge the claim, and the test says so (a skip naming both figures) after
+every other assertion has passed — it never weakens the claim silently.
 """
 
 from __future__ import annotations
@@ -12,12 +18,17 @@ import statistics
 
 import pytest
 
-from .daemon_proc import DEADLINE, FINAL, flood_the_daemon
+from .daemon_proc import DEADLINE, FINAL, CommandTiming, flood_the_daemon, late
+
+
+def _figures(t: CommandTiming) -> str:
+    worst = max(t.lateness, default=0.0) * 1e3
+    return f"{late(t)} of {t.ticks} ticks later than {DEADLINE * 1e3:.0f} ms (max {worst:.2f} ms)"
 
 
 @pytest.mark.slow
 def test_a_flood_is_shed_and_leaves_the_last_valid_preference_in_force(tmp_path, capsys):
-    figures = flood_the_daemon(tmp_path, rate=10_000, seconds=10)
+    figures = flood_the_daemon(tmp_path, rate=10_000, seconds=10, baseline=10)
     t = figures.timing
     with capsys.disabled():
         print(
@@ -40,3 +51,11 @@ def test_a_flood_is_shed_and_leaves_the_last_valid_preference_in_force(tmp_path,
     assert "command timeouts 0" in figures.output
     assert t.ticks > 0
     assert t.commands > 0
+    idle = figures.idle
+    assert idle is not None and idle.ticks > 0
+    if late(idle) > 0:
+        pytest.skip(
+            f"this machine misses {DEADLINE * 1e3:.0f} ms without a flood: idle control "
+            f"{_figures(idle)}; flood {_figures(t)} — the zero-miss claim cannot be judged here"
+        )
+    assert late(t) == 0, f"flood: {_figures(t)} (idle control: {_figures(idle)})"

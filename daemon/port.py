@@ -236,9 +236,7 @@ class DaemonPort:
                     accepted=accepted,
                     reason=reason,
                 ),
-                rejected=None
-                if accepted
-                else Rejected(key=f"{kind}/{user}", reason=reason or ""),
+                rejected=None if accepted else Rejected(key=f"{kind}/{user}", reason=reason or ""),
             )
         )
         self._audit.record(

@@ -659,6 +659,10 @@ class Daemon:
             )
             self._reloader.start()
 
+    def _stopping(self) -> bool:
+        """The stop sequence has begun (read afresh: another thread may begin it)."""
+        return self._stop_reason is not None
+
     def _run_reloads(self) -> None:
         while True:
             try:
@@ -698,7 +702,7 @@ class Daemon:
             self.audit.record("reload", stage="refused", reason=reason)
             self.notifier.ready(f"reload refused, nothing changed: {reason}")
             return reason
-        if self._stop_reason is not None:  # a stop came while the files were read
+        if self._stopping():  # a stop came while the files were read
             self.audit.record("reload", stage="abandoned", reason="the daemon is stopping")
             return "the daemon is stopping"
         if plan is None:
@@ -707,7 +711,7 @@ class Daemon:
             return None
         replaced = stopping = False
         with self._pending_lock:
-            if self._stop_reason is not None:  # ... or just now
+            if self._stopping():  # ... or just now
                 stopping = True
             else:
                 replaced = self._pending is not None

@@ -52,7 +52,8 @@ def test_a_flood_is_shed_and_leaves_the_last_valid_preference_in_force(tmp_path,
     assert t.ticks > 0
     assert t.commands > 0
     idle = figures.idle
-    assert idle is not None and idle.ticks > 0
+    assert idle is not None
+    assert idle.ticks > 0
     if late(idle) > 0:
         pytest.skip(
             f"this machine misses {DEADLINE * 1e3:.0f} ms without a flood: idle control "

@@ -81,10 +81,9 @@ def _locks(*owners: object) -> list[Any]:
     found: list[Any] = []
     for owner in owners:
         for value in getattr(owner, "__dict__", {}).values():
-            if isinstance(value, threading.Condition):
-                value = value._lock  # type: ignore[attr-defined]
-            if isinstance(value, _LOCK_TYPES) and not any(value is f for f in found):
-                found.append(value)
+            lock = getattr(value, "_lock") if isinstance(value, threading.Condition) else value  # noqa: B009
+            if isinstance(lock, _LOCK_TYPES) and not any(lock is f for f in found):
+                found.append(lock)
     return found
 
 
@@ -96,7 +95,8 @@ def test_the_loop_ticks_on_while_a_paused_thread_holds_every_lock_of_the_zenoh_s
     port = daemon.port
     audit = daemon.audit
     locks = _locks(port, daemon.requests, link, link._mailbox, link._slot, audit)
-    assert port._gate in locks and link._mailbox._lock in locks  # what a worker holds
+    assert port._gate in locks  # what a worker holds while it checks a preference
+    assert link._mailbox._lock in locks  # what Zenoh's callbacks and the rx worker hold
     held, release = threading.Event(), threading.Event()
 
     def paused_worker() -> None:
@@ -144,7 +144,8 @@ def test_the_loop_ticks_on_while_a_paused_thread_holds_every_lock_of_the_zenoh_s
             ),
             "the preference after the release",
         )
-    assert done.last_request is not None and done.last_request.accepted
+    assert done.last_request is not None
+    assert done.last_request.accepted
     assert done.rejected >= 1  # the malformed ones held up in the mailbox were refused
 
 
@@ -189,9 +190,7 @@ def test_sigterm_during_a_slow_reload_stops_the_chair_without_waiting_for_it(
         assert ticks <= 5
         assert daemon.loop.controller.envelope.at_standstill()
         _wait(
-            lambda: any(
-                e == "reload" and f.get("stage") == "abandoned" for e, f in _audit(daemon)
-            ),
+            lambda: any(e == "reload" and f.get("stage") == "abandoned" for e, f in _audit(daemon)),
             "the reload to be abandoned",
         )
         assert daemon.reloads == 0

@@ -16,6 +16,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -44,19 +45,28 @@ TARGET = {"laps": 0.7, "contacts": 1.0, "power": 0.3}
 _LOCK_TYPES = (type(threading.Lock()), type(threading.RLock()), threading.Condition)
 
 
-@pytest.fixture
-def remote_rig(tmp_path: Any) -> Iterator[tuple[Rig, RemoteLink, str]]:
+def _in_process(path: Path, **daemon: Any) -> Rig:
+    """The daemon of config ``path`` (with ``daemon``'s arguments) over the simulated
+    shuttle-run chair at ``max`` speed, the e-stop reset at 0.3 s."""
     world = load_world("shuttle-run")
-    endpoint = loopback(free_port())
-    path = write_config(tmp_path, chair=chair_of(world), zenoh={"listen": [endpoint]})
     chair = InProcessChair(world, HilConfig(joystick="none", speed=math.inf), 0.02)
     try:
-        daemon = Daemon(load_config(path), bus=chair.daemon_bus(), simulation=True, remote=True)
+        d = Daemon(load_config(path), bus=chair.daemon_bus(), simulation=True, **daemon)
     except BaseException:
         chair.close()
         raise
-    r = Rig(chair, daemon)
+    r = Rig(chair, d)
     r.at(0.3, lambda: chair.node.hold_estop_reset(0.3), "reset key")
+    return r
+
+
+@pytest.fixture
+def remote_rig(tmp_path: Path) -> Iterator[tuple[Rig, RemoteLink, str]]:
+    endpoint = loopback(free_port())
+    world = load_world("shuttle-run")
+    path = write_config(tmp_path, chair=chair_of(world), zenoh={"listen": [endpoint]})
+    r = _in_process(path, remote=True)
+    daemon = r.daemon
     try:
         r.run(1.0)
         link = _wait(lambda: daemon.link, "the Zenoh link to open")
@@ -150,7 +160,7 @@ def test_the_loop_ticks_on_while_a_paused_thread_holds_every_lock_of_the_zenoh_s
 
 
 def test_sigterm_during_a_slow_reload_stops_the_chair_without_waiting_for_it(
-    tmp_path: Any,
+    tmp_path: Path,
 ) -> None:
     # Real signals through paretochair run's signal thread; the reload's reading of the
     # files is held until the chair has stopped (a slow disk, a huge set file).
@@ -163,16 +173,8 @@ def test_sigterm_during_a_slow_reload_stops_the_chair_without_waiting_for_it(
         finish.wait(PATIENCE)
         return load_config(path)
 
-    chair = InProcessChair(world, HilConfig(joystick="none", speed=math.inf), 0.02)
-    try:
-        daemon = Daemon(
-            load_config(path), bus=chair.daemon_bus(), simulation=True, reload_config=slow_config
-        )
-    except BaseException:
-        chair.close()
-        raise
-    r = Rig(chair, daemon)
-    r.at(0.3, lambda: chair.node.hold_estop_reset(0.3), "reset key")
+    r = _in_process(path, reload_config=slow_config)
+    daemon = r.daemon
     try:
         with SignalThread() as signals:
             signals.handle(daemon_handlers(daemon))

@@ -40,7 +40,7 @@ from .zenoh_helpers import free_port, loopback, plain_config
 TICKS = 50
 #: Wall seconds a failing test waits at most.
 PATIENCE = 60.0
-TARGET = {"laps": 0.7, "contacts": 1.0, "power": 0.3}
+TARGET = {"laps": 0.7, "power_per_lap": 0.3}
 
 _LOCK_TYPES = (type(threading.Lock()), type(threading.RLock()), threading.Condition)
 

@@ -143,8 +143,8 @@ def test_policies_lists_the_front_with_the_clinicians_exclusion(daemon, app):
 @pytest.mark.parametrize(
     "parameter",
     [
-        '{"laps":1,"power_per_lap":0.3}',
-        "%7B%22laps%22%3A1%2C%22power_per_lap%22%3A0.3%7D",
+        '{"laps":0.3,"power_per_lap":0.8}',
+        "%7B%22laps%22%3A0.3%2C%22power_per_lap%22%3A0.8%7D",
     ],
     ids=["raw", "percent-encoded"],
 )
@@ -154,7 +154,7 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(daemon, app
     (reply,) = list(session.get(f"paretochair/{CHAIR}/policies?target={parameter}", timeout=5))
     assert reply.ok is not None
     selected = PoliciesReply.model_validate_json(reply.ok.payload.to_bytes()).selected
-    assert selected == pick({"laps": 1, "power_per_lap": 0.3})
+    assert selected == pick({"laps": 0.3, "power_per_lap": 0.8})
     after = statuses.next()
     assert (after["target"], after["policy"]) == (before["target"], before["policy"])
 

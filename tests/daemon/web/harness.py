@@ -38,9 +38,10 @@ LOGIN, PASSWORD = "alice", "correct horse battery"
 #: The ``<user>`` of the keys the web app writes.
 ZENOH_USER = "webapp"
 #: A target whose pick the clinician's limits exclude in every chair the harness starts.
-#: The target whose policy the chair's limits exclude: near the fast end but none of the
-#: config's presets (the first of them is in force at start, so it must stay allowed).
-EXCLUDED_TARGET = {"laps": 0.9, "power_per_lap": 0.1}
+#: The target whose policy the chair's limits exclude: the most frugal end of the front
+#: (the chair's config puts its "careful" preset, which picks it, last: the first preset
+#: is in force at start and must stay allowed).
+EXCLUDED_TARGET = {"laps": 0.0, "power_per_lap": 1.0}
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 
@@ -173,7 +174,12 @@ class ChairHandle:
                 "allowed": [i for i in range(len(pset)) if i != EXCLUDED],
             },
         }
-        return write_config(self.workdir / "daemon", limits=limits)
+        from ..rig import PRESETS  # noqa: PLC0415
+
+        # balanced first (in force at start: the target mark sits on no extreme), careful last
+        rank = {"balanced": 0, "fast": 1, "careful": 2}
+        presets = sorted(PRESETS, key=lambda p: rank[p["name"]])
+        return write_config(self.workdir / "daemon", limits=limits, modes={"presets": presets})
 
 
 @contextlib.contextmanager

@@ -222,9 +222,12 @@ def test_a_refused_preference_is_shown_with_the_chairs_reason(browser, app, chai
     browser.find_element(By.ID, f"policy-{EXCLUDED}").click()
     wait(browser, lambda d: "cannot be chosen" in text(d, "preview"))
     # a target whose pick the clinician's limits exclude: warned, then refused by the chair
-    for name, value in EXCLUDED_TARGET.items():
-        browser.find_element(By.ID, f"slider-{name}").send_keys(
-            Keys.END if value == 1.0 else Keys.HOME
+    for name, value in EXCLUDED_TARGET.items():  # as a drag of the slider sets it
+        browser.execute_script(
+            "const s = document.getElementById(arguments[0]); s.value = arguments[1];"
+            "s.dispatchEvent(new Event('input', {bubbles: true}));",
+            f"slider-{name}",
+            str(value),
         )
     wait(browser, lambda d: "would refuse" in text(d, "preview"), message="no warning")
     assert "clinician's limits" in text(browser, "preview")

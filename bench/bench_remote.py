@@ -38,8 +38,7 @@ from tests.daemon.zenoh_helpers import free_port, loopback  # noqa: E402
 CHAIR = "c42"
 KEY = f"paretochair/{CHAIR}/preference/alice"
 PAYLOADS = {
-    "valid preference": b'{"target": {"laps": 0.8, "power_per_lap": 0.2}, '
-    b'"request_id": "r-0001"}',
+    "valid preference": b'{"target": {"laps": 0.8, "power_per_lap": 0.2}, "request_id": "r-0001"}',
     "valid, with set_id": b'{"target": {"laps": 0.8, "power_per_lap": 0.2}, '
     b'"request_id": "r-0001", "set_id": "' + b"a" * 64 + b'"}',
     "not JSON": HOSTILE[0],

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from paretochair.daemon.config import ModeSettings
 from paretochair.daemon.reasons import Stop
 from paretochair.drivers.messages import Mode
 from paretochair.sim.faults import DropFrames
@@ -291,11 +292,10 @@ def prefer(r, t, target, rid):
     r.at(t, send)
 
 
+#: The config's presets (careful, fast, balanced), and the frugal end of the front.
 PRESET = {
-    "careful": {"laps": 0.1, "contacts": 1.0, "power": 0.9},
-    "fast": {"laps": 0.85, "contacts": 1.0, "power": 0.2},
-    "balanced": {"laps": 0.6, "contacts": 1.0, "power": 0.45},
-    "frugal": {"laps": 0.0, "contacts": 1.0, "power": 1.0},
+    **{p.name: p.target for p in ModeSettings().presets},
+    "frugal": {"laps": 0.0, "power_per_lap": 1.0},
 }
 
 
@@ -451,8 +451,9 @@ def test_a_bus_off_holds_until_the_reset_on_the_chair(tmp_path):
         close(r)
 
 
-#: The deployable set shipped beside the default one.
-DEPLOYABLE_SET = resources.files("paretochair.sim").joinpath("sets/shuttle-run-deployable.json")
+#: A deployable set of an earlier formulation (stopping rule on the hold deceleration only)
+#: whose balanced policy crept beside the pillar and, once, into its corner (issue #9 E1).
+DEPLOYABLE_SET = Path(__file__).parent / "sets" / "creeps-beside-the-pillar.json"
 #: The shuttle-run course (``sim/worlds/shuttle-run.yaml``) as boxes.
 SHUTTLE_RUN = [
     (6.0, -0.1, 12.4, 0.2),

@@ -28,6 +28,7 @@ from paretochair.policies.selector import get_selector, validate_preference
 from .daemon_proc import DaemonProcess, daemon_process
 from .memport import shipped_set
 from .rig import LIMITS
+from .rig import PRESETS as RIG_PRESETS
 from .zenoh_helpers import (
     CHAIR,
     StatusCollector,
@@ -38,7 +39,12 @@ from .zenoh_helpers import (
 
 PREF = f"paretochair/{CHAIR}/preference/alice"
 MODE = f"paretochair/{CHAIR}/mode/alice"
-FRUGAL = {"laps": 0.0, "contacts": 1.0, "power": 1.0}
+#: The target whose policy the chair's limits exclude: the most frugal end of the front
+#: (the chair's config puts its "careful" preset, which picks it, last: the first preset
+#: is in force at start and must stay allowed).
+EXCLUDED_TARGET = {"laps": 0.0, "power_per_lap": 1.0}
+#: The config's presets, balanced first and careful last.
+PRESETS = sorted(RIG_PRESETS, key=lambda p: {"balanced": 0, "fast": 1, "careful": 2}[p["name"]])
 STATUS_KEYS = {
     "contract", "chair_id", "seq", "boot_id", "time", "set_id", "mode", "policy", "target",
     "last_request", "v", "omega", "stop_reason", "stop_reasons", "limited_by", "faults",
@@ -51,7 +57,7 @@ def pick(target: dict[str, float]) -> int:
     return get_selector("nearest").select(pset, validate_preference(pset, target)).index
 
 
-EXCLUDED = pick(FRUGAL)
+EXCLUDED = pick(EXCLUDED_TARGET)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +68,10 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
     # A high request rate: these tests send messages in quick succession on purpose.
     zenoh_settings = {"request_rate": 1000.0}
     with daemon_process(
-        tmp_path_factory.mktemp("daemon-zenoh"), limits=limits, zenoh=zenoh_settings
+        tmp_path_factory.mktemp("daemon-zenoh"),
+        limits=limits,
+        zenoh=zenoh_settings,
+        modes={"presets": PRESETS},
     ) as proc:
         yield proc
 
@@ -128,21 +137,21 @@ def test_policies_lists_the_front_with_the_clinicians_exclusion(daemon, app):
     assert front.set_id == shipped_set()[1]
     assert [(o.name, o.sense) for o in front.objectives] == [
         ("laps", "max"),
-        ("contacts", "min"),
-        ("power", "min"),
+        ("power_per_lap", "min"),
     ]
-    assert [p.index for p in front.policies] == list(range(32))
+    assert [p.index for p in front.policies] == list(range(len(shipped_set()[0])))
     assert front.selected is None
     assert front.policies[EXCLUDED].selectable is False
     assert "excluded by the clinician's limits" in (front.policies[EXCLUDED].reason or "")
-    assert sum(p.selectable for p in front.policies) == 30  # one infeasible, one excluded
+    # every feasible policy but the excluded one may be chosen
+    assert sum(p.selectable for p in front.policies) == int(shipped_set()[0].feasible.sum()) - 1
 
 
 @pytest.mark.parametrize(
     "parameter",
     [
-        '{"laps":1,"contacts":1,"power":0.3}',
-        "%7B%22laps%22%3A1%2C%22contacts%22%3A1%2C%22power%22%3A0.3%7D",
+        '{"laps":0.3,"power_per_lap":0.8}',
+        "%7B%22laps%22%3A0.3%2C%22power_per_lap%22%3A0.8%7D",
     ],
     ids=["raw", "percent-encoded"],
 )
@@ -152,7 +161,7 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(daemon, app
     (reply,) = list(session.get(f"paretochair/{CHAIR}/policies?target={parameter}", timeout=5))
     assert reply.ok is not None
     selected = PoliciesReply.model_validate_json(reply.ok.payload.to_bytes()).selected
-    assert selected == pick({"laps": 1, "contacts": 1, "power": 0.3})
+    assert selected == pick({"laps": 0.3, "power_per_lap": 0.8})
     after = statuses.next()
     assert (after["target"], after["policy"]) == (before["target"], before["policy"])
 
@@ -160,7 +169,7 @@ def test_policies_with_a_target_answers_the_pick_and_changes_nothing(daemon, app
 def test_policies_refuses_a_target_the_limits_exclude(daemon, app):
     session, _ = app
     (reply,) = list(
-        session.get(f"paretochair/{CHAIR}/policies?target={json.dumps(FRUGAL)}", timeout=5)
+        session.get(f"paretochair/{CHAIR}/policies?target={json.dumps(EXCLUDED_TARGET)}", timeout=5)
     )
     assert reply.err is not None
     assert f"policy {EXCLUDED} is excluded" in json.loads(reply.err.payload.to_bytes())["error"]
@@ -169,10 +178,10 @@ def test_policies_refuses_a_target_the_limits_exclude(daemon, app):
 @pytest.mark.parametrize(
     ("parameter", "reason"),
     [
-        ('{"laps":2,"contacts":1,"power":1}', "target.laps: Input should be less than or equal"),
-        ('{"laps":NaN,"contacts":1,"power":1}', "target.laps"),
+        ('{"laps":2,"power_per_lap":1}', "target.laps: Input should be less than or equal"),
+        ('{"laps":NaN,"power_per_lap":1}', "target.laps"),
         ("laps=1", "target: not JSON"),
-        ('{"laps":1,"contacts":1}', "missing objective(s)"),
+        ('{"laps":1}', "missing objective(s)"),
     ],
     ids=["range", "nan", "not-json", "missing-objective"],
 )
@@ -196,7 +205,7 @@ def test_no_other_session_can_speak_as_the_chair(daemon, app):
 
 def test_a_preference_comes_into_force_and_the_status_confirms_it(daemon, app):
     session, statuses = app
-    target = {"laps": 0.8, "contacts": 1.0, "power": 0.2}
+    target = {"laps": 0.8, "power_per_lap": 0.2}
     _put(session, PREF, {"target": target, "request_id": "p1", "set_id": shipped_set()[1]})
     status = statuses.wait_for(lambda s: _request(s, "p1") and s["target"] == target)
     assert status["last_request"] == {
@@ -210,7 +219,7 @@ def test_a_preference_comes_into_force_and_the_status_confirms_it(daemon, app):
 
 
 def _pref(laps: float, request_id: str = "bad", **extra: Any) -> bytes:
-    body = {"target": {"laps": laps, "contacts": 1, "power": 1}, "request_id": request_id}
+    body = {"target": {"laps": laps, "power_per_lap": 1}, "request_id": request_id}
     return json.dumps({**body, **extra}).encode()
 
 
@@ -218,19 +227,19 @@ REFUSED = [
     pytest.param(b"not json at all", "payload: (top level): Invalid JSON", id="not-json"),
     pytest.param(b"\xff\xfe{}", "payload: not UTF-8", id="not-utf8"),
     pytest.param(
-        b'{"target": {"laps": NaN, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": NaN, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps",
         id="nan",
     ),
     pytest.param(
-        b'{"target": {"laps": Infinity, "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": Infinity, "power_per_lap": 1}, "request_id": "a"}',
         "target.laps",
         id="infinity",
     ),
     pytest.param(_pref(1.5), "target.laps: Input should be less than or equal to 1", id="range"),
     pytest.param(_pref(-0.1), "target.laps: Input should be greater than or equal to 0", id="neg"),
     pytest.param(
-        b'{"target": {"laps": "1", "contacts": 1, "power": 1}, "request_id": "a"}',
+        b'{"target": {"laps": "1", "power_per_lap": 1}, "request_id": "a"}',
         "target.laps: Input should be a valid number",
         id="wrong-type",
     ),
@@ -238,25 +247,25 @@ REFUSED = [
     pytest.param(b'{"target": {"laps": 1}}', "request_id: Field required", id="missing-field"),
     pytest.param(_pref(1.0, pad="x" * MAX_PAYLOAD_BYTES), "over the limit of 4096", id="oversize"),
     pytest.param(
-        b'{"target": {"laps": 1, "contacts": 1, "power": 1}, "request_id": "a", "request_id": "b"}',
+        b'{"target": {"laps": 1, "power_per_lap": 1}, "request_id": "a", "request_id": "b"}',
         "duplicate key 'request_id'",
         id="duplicate-key",
     ),
     pytest.param(
-        json.dumps({"target": {"laps": 1, "contacts": 1}, "request_id": "a"}).encode(),
-        "missing objective(s) ['power']",
+        json.dumps({"target": {"laps": 1}, "request_id": "a"}).encode(),
+        "missing objective(s) ['power_per_lap']",
         id="missing-objective",
     ),
     pytest.param(
         json.dumps(
-            {"target": {"laps": 1, "contacts": 1, "power": 1, "comfort": 1}, "request_id": "a"}
+            {"target": {"laps": 1, "power_per_lap": 1, "comfort": 1}, "request_id": "a"}
         ).encode(),
         "unknown objective(s) ['comfort']",
         id="unknown-objective",
     ),
     pytest.param(_pref(1.0, set_id="0" * 64), "is not the loaded set", id="other-set"),
     pytest.param(
-        json.dumps({"target": FRUGAL, "request_id": "a"}).encode(),
+        json.dumps({"target": EXCLUDED_TARGET, "request_id": "a"}).encode(),
         f"policy {EXCLUDED} is excluded by the clinician's limits",
         id="excluded-policy",
     ),
@@ -310,10 +319,10 @@ def test_a_key_whose_user_is_not_a_name_is_refused(daemon, app):
 
 def test_the_caregiver_client_sets_the_preference_on_the_real_daemon(daemon):
     common = ["--chair", CHAIR, "--connect", daemon.endpoint, "--user", "carer"]
-    done = caregiver_cli("set", "laps=0.25", "contacts=1", "power=0.75", *common)
+    done = caregiver_cli("set", "laps=0.25", "power_per_lap=0.75", *common)
     assert done.returncode == EXIT_OK, done.stdout + done.stderr
     assert "in force" in done.stdout
-    refused = caregiver_cli("set", "laps=0", "contacts=1", "power=1", *common)
+    refused = caregiver_cli("set", "laps=0", "power_per_lap=1", *common)
     assert refused.returncode == EXIT_REFUSED, refused.stdout + refused.stderr
     assert f"policy {EXCLUDED} is excluded" in refused.stderr
 
@@ -425,7 +434,7 @@ def test_the_manual_only_fallback_publishes_its_status_and_refuses_requests(manu
         assert first["set_id"] is None
         assert first["policy"] is None
         assert "no_policy" in first["faults"]
-        _put(session, PREF, {"target": {"laps": 1, "contacts": 1, "power": 0}, "request_id": "m"})
+        _put(session, PREF, {"target": {"laps": 1, "power_per_lap": 0}, "request_id": "m"})
         status = statuses.wait_for(lambda s: _request(s, "m"))
         assert status["last_request"]["accepted"] is False
         assert status["last_request"]["reason"] == MANUAL_ONLY

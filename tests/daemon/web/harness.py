@@ -38,7 +38,10 @@ LOGIN, PASSWORD = "alice", "correct horse battery"
 #: The ``<user>`` of the keys the web app writes.
 ZENOH_USER = "webapp"
 #: A target whose pick the clinician's limits exclude in every chair the harness starts.
-FRUGAL = {"laps": 0.0, "contacts": 1.0, "power": 1.0}
+#: The target whose policy the chair's limits exclude: the most frugal end of the front
+#: (the chair's config puts its "careful" preset, which picks it, last: the first preset
+#: is in force at start and must stay allowed).
+EXCLUDED_TARGET = {"laps": 0.0, "power_per_lap": 1.0}
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 
@@ -49,7 +52,7 @@ def pick(target: dict[str, float]) -> int:
 
 
 #: The policy the chairs' limits exclude.
-EXCLUDED = pick(FRUGAL)
+EXCLUDED = pick(EXCLUDED_TARGET)
 
 
 def chair_kind() -> str:
@@ -171,7 +174,12 @@ class ChairHandle:
                 "allowed": [i for i in range(len(pset)) if i != EXCLUDED],
             },
         }
-        return write_config(self.workdir / "daemon", limits=limits)
+        from ..rig import PRESETS  # noqa: PLC0415
+
+        # balanced first (in force at start: the target mark sits on no extreme), careful last
+        rank = {"balanced": 0, "fast": 1, "careful": 2}
+        presets = sorted(PRESETS, key=lambda p: rank[p["name"]])
+        return write_config(self.workdir / "daemon", limits=limits, modes={"presets": presets})
 
 
 @contextlib.contextmanager

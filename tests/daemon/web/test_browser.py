@@ -20,10 +20,11 @@ from selenium.webdriver.support.ui import WebDriverWait
 
 from paretochair.daemon.zenoh_config import ClientSettings, client_config
 
+from ..memport import shipped_set
 from ..zenoh_helpers import CHAIR, ROOT, free_port, loopback
 from .harness import (
     EXCLUDED,
-    FRUGAL,
+    EXCLUDED_TARGET,
     LOGIN,
     PASSWORD,
     WebApp,
@@ -35,7 +36,7 @@ from .harness import (
 )
 
 WAIT = 30.0
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
 
 def wait(driver: Any, condition: Any, timeout: float = WAIT, message: str = "") -> Any:
@@ -99,7 +100,7 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
     with chair.client() as client:
         policies = client.policies()
     points = browser.find_elements(By.CSS_SELECTOR, "#front-points circle")
-    assert len(points) == len(policies.policies) == 32
+    assert len(points) == len(policies.policies) == len(shipped_set()[0])
     greyed = {
         int(p.get_attribute("data-index"))
         for p in points
@@ -108,7 +109,8 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
     expected = {p.index for p in policies.policies if not p.selectable}
     assert greyed == expected
     assert EXCLUDED in greyed  # the clinician's limits
-    assert any(p.normalised is None for p in policies.policies if p.index in greyed)  # infeasible
+    # infeasible policies (no normalised values) are greyed out too
+    assert {p.index for p in policies.policies if p.normalised is None} <= greyed
     # greyed points are not in the keyboard order; the others name their values
     for p in points:
         if int(p.get_attribute("data-index")) in greyed:
@@ -123,10 +125,9 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
     first = text(browser, "s-updated")
     wait(browser, lambda d: text(d, "s-updated") != first, message="the status is not live")
     assert browser.find_element(By.ID, "trace-line").get_attribute("points")
-    # the axes are the two objectives that vary; the third is named in the legend
+    # the axes are the set's two objectives
     assert browser.find_element(By.ID, "x-axis").get_attribute("value") == "laps"
-    assert browser.find_element(By.ID, "y-axis").get_attribute("value") == "power"
-    assert "contacts" in text(browser, "front-legend")
+    assert browser.find_element(By.ID, "y-axis").get_attribute("value") == "power_per_lap"
     timing = browser.execute_script(
         "const n = performance.getEntriesByType('navigation')[0];"
         "const f = performance.getEntriesByName('front-drawn');"
@@ -151,7 +152,9 @@ def test_the_page_draws_the_chairs_front_and_live_status(browser, app, chair, tm
 def test_clicking_a_point_highlights_it_and_apply_makes_it_the_chairs_policy(browser, app, chair):
     open_page(browser, app)
     before = chair.status()
-    wanted = 17 if before.policy != 17 else 20
+    with chair.client() as client:
+        choosable = [p.index for p in client.policies().policies if p.selectable]
+    wanted = next(i for i in choosable if i != before.policy)
     browser.find_element(By.ID, f"policy-{wanted}").click()
     # highlighted before anything is sent: the chair's own selector (?target=) picks it
     wait(browser, lambda d: preview_pick(d) == wanted, message="the pick was not highlighted")
@@ -197,10 +200,9 @@ def test_dragging_the_target_and_the_keyboard_change_the_pick(browser, app):
     assert laps > 0.6  # the target followed the drag
     # keyboard: the sliders (End = 1, Home = 0), then a policy with the arrow keys + Enter
     browser.find_element(By.ID, "slider-laps").send_keys(Keys.END)
-    browser.find_element(By.ID, "slider-power").send_keys(Keys.HOME)
+    browser.find_element(By.ID, "slider-power_per_lap").send_keys(Keys.HOME)
     wait(browser, lambda d: d.find_element(By.ID, "value-laps").text == "1")
-    contacts = float(browser.find_element(By.ID, "slider-contacts").get_attribute("value"))
-    fastest = pick({"laps": 1.0, "contacts": contacts, "power": 0.0})
+    fastest = pick({"laps": 1.0, "power_per_lap": 0.0})
     assert fastest != dragged
     wait(browser, lambda d: preview_pick(d) == fastest)
     focusable = browser.find_element(By.CSS_SELECTOR, '#front-points circle[tabindex="0"]')
@@ -220,9 +222,12 @@ def test_a_refused_preference_is_shown_with_the_chairs_reason(browser, app, chai
     browser.find_element(By.ID, f"policy-{EXCLUDED}").click()
     wait(browser, lambda d: "cannot be chosen" in text(d, "preview"))
     # a target whose pick the clinician's limits exclude: warned, then refused by the chair
-    for name, value in FRUGAL.items():
-        browser.find_element(By.ID, f"slider-{name}").send_keys(
-            Keys.END if value == 1.0 else Keys.HOME
+    for name, value in EXCLUDED_TARGET.items():  # as a drag of the slider sets it
+        browser.execute_script(
+            "const s = document.getElementById(arguments[0]); s.value = arguments[1];"
+            "s.dispatchEvent(new Event('input', {bubbles: true}));",
+            f"slider-{name}",
+            str(value),
         )
     wait(browser, lambda d: "would refuse" in text(d, "preview"), message="no warning")
     assert "clinician's limits" in text(browser, "preview")

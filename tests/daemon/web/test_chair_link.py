@@ -16,10 +16,11 @@ from paretochair.daemon.contract import PreferencePayload
 from paretochair.daemon.web.chair import ChairLink, LinkState
 from paretochair.daemon.zenoh_config import ClientSettings
 
+from ..memport import shipped_set
 from ..zenoh_helpers import CHAIR, free_port, loopback
-from .harness import EXCLUDED, FRUGAL, ChairHandle, pick
+from .harness import EXCLUDED, EXCLUDED_TARGET, ChairHandle, pick
 
-FAST = {"laps": 1.0, "contacts": 1.0, "power": 0.0}
+FAST = {"laps": 1.0, "power_per_lap": 0.0}
 
 
 class Events:
@@ -70,7 +71,7 @@ def test_the_link_follows_the_chair_through_a_restart(tmp_path):
             events.link(LinkState.ONLINE)
             front = events.wait_for(lambda k, d: k == "policies" and d is not None)
             status = events.wait_for(lambda k, d: k == "status")
-            assert len(front["policies"]) == 32
+            assert len(front["policies"]) == len(shipped_set()[0])
             assert not next(p for p in front["policies"] if p["index"] == EXCLUDED)["selectable"]
             assert status["chair_id"] == CHAIR
             snapshot = link.snapshot()
@@ -83,7 +84,7 @@ def test_the_link_follows_the_chair_through_a_restart(tmp_path):
             assert done.status.policy == pick(FAST)
             assert done.request_id == "web/alice/r2"
             with pytest.raises(RequestRefusedError, match="clinician's limits"):
-                link.apply(PreferencePayload(target=FRUGAL, request_id="r3"), "alice", 5.0)
+                link.apply(PreferencePayload(target=EXCLUDED_TARGET, request_id="r3"), "alice", 5.0)
             boot = status["boot_id"]
             # a daemon that has run for a while, so that its times are beyond the new one's
             old_end = events.wait_for(lambda k, d: k == "status" and d["time"] > 5.0)["time"]

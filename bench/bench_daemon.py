@@ -486,6 +486,8 @@ def policy_set(shipped: ParetoSet, n: int) -> ParetoSet:
         values=shipped.values[rows],
         spread=shipped.spread[rows],
         violations=shipped.violations[rows],
+        quantiles=None if shipped.quantiles is None else shipped.quantiles[rows],
+        violated=None if shipped.violated is None else shipped.violated[rows],
     )
 
 

@@ -98,7 +98,7 @@ def main(smoke: bool = False) -> None:
             preview, confirmed, live = [], [], []
             for i in range(applies):
                 time.sleep(pause)
-                index = (17, 2)[i % 2]
+                index = (1, 2)[i % 2]  # two policies of the shipped set the harness allows
                 d.find_element(By.ID, f"policy-{index}").click()
                 _wait(
                     d,

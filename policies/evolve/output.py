@@ -384,7 +384,8 @@ def out_of_sample_set(
     keep = unique_nondominated(
         stats.means * signs, stats.violations.sum(axis=1), config.duplicate_tolerance
     )
-    epsilon = noise_epsilon(stats, keep) if config.epsilon_scale > 0 else None
+    noise = noise_epsilon(stats, keep) if config.epsilon_scale > 0 else None
+    epsilon = None if noise is None else noise * config.epsilon_scale  # as --epsilon-scale says
     if epsilon is not None:
         keep = keep[
             epsilon_set(stats.means[keep] * signs, stats.violations[keep].sum(axis=1), epsilon)

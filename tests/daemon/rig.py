@@ -40,6 +40,15 @@ LIMITS = {
 }
 #: The config's default presets (careful, fast, balanced).
 PRESETS = [p.model_dump() for p in ModeSettings().presets]
+#: The most frugal end of the front: the policy the chairs of the Zenoh and web tests
+#: exclude in their limits.
+FRUGAL_TARGET = {"laps": 0.0, "power_per_lap": 1.0}
+#: The presets for such a chair: "careful" (which picks the frugal end) last, because the
+#: first preset is in force at start and must pick an allowed policy; balanced first, so
+#: the page's target mark sits on no extreme.
+PRESETS_FRUGAL_EXCLUDED = sorted(
+    PRESETS, key=lambda p: {"balanced": 0, "fast": 1, "careful": 2}[p["name"]]
+)
 
 
 def write_config(

@@ -27,8 +27,7 @@ from paretochair.policies.selector import get_selector, validate_preference
 
 from .daemon_proc import DaemonProcess, daemon_process
 from .memport import shipped_set
-from .rig import LIMITS
-from .rig import PRESETS as RIG_PRESETS
+from .rig import FRUGAL_TARGET, LIMITS, PRESETS_FRUGAL_EXCLUDED
 from .zenoh_helpers import (
     CHAIR,
     StatusCollector,
@@ -39,12 +38,8 @@ from .zenoh_helpers import (
 
 PREF = f"paretochair/{CHAIR}/preference/alice"
 MODE = f"paretochair/{CHAIR}/mode/alice"
-#: The target whose policy the chair's limits exclude: the most frugal end of the front
-#: (the chair's config puts its "careful" preset, which picks it, last: the first preset
-#: is in force at start and must stay allowed).
-EXCLUDED_TARGET = {"laps": 0.0, "power_per_lap": 1.0}
-#: The config's presets, balanced first and careful last.
-PRESETS = sorted(RIG_PRESETS, key=lambda p: {"balanced": 0, "fast": 1, "careful": 2}[p["name"]])
+#: The target whose policy the chair's limits exclude.
+EXCLUDED_TARGET = FRUGAL_TARGET
 STATUS_KEYS = {
     "contract", "chair_id", "seq", "boot_id", "time", "set_id", "mode", "policy", "target",
     "last_request", "v", "omega", "stop_reason", "stop_reasons", "limited_by", "faults",
@@ -71,7 +66,7 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[DaemonProcess]:
         tmp_path_factory.mktemp("daemon-zenoh"),
         limits=limits,
         zenoh=zenoh_settings,
-        modes={"presets": PRESETS},
+        modes={"presets": PRESETS_FRUGAL_EXCLUDED},
     ) as proc:
         yield proc
 

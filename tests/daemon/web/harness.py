@@ -31,6 +31,7 @@ from paretochair.daemon.zenoh_config import ClientSettings
 from paretochair.policies.selector import get_selector
 
 from ..memport import shipped_set
+from ..rig import FRUGAL_TARGET
 from ..zenoh_helpers import CHAIR, ROOT, chair_command, free_port, loopback
 
 #: The caregiver's web login used by the tests.
@@ -38,10 +39,8 @@ LOGIN, PASSWORD = "alice", "correct horse battery"
 #: The ``<user>`` of the keys the web app writes.
 ZENOH_USER = "webapp"
 #: A target whose pick the clinician's limits exclude in every chair the harness starts.
-#: The target whose policy the chair's limits exclude: the most frugal end of the front
-#: (the chair's config puts its "careful" preset, which picks it, last: the first preset
-#: is in force at start and must stay allowed).
-EXCLUDED_TARGET = {"laps": 0.0, "power_per_lap": 1.0}
+#: The target whose policy the chair's limits exclude.
+EXCLUDED_TARGET = FRUGAL_TARGET
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
 
@@ -164,7 +163,11 @@ class ChairHandle:
         raise RuntimeError(f"the chair at {self.endpoint} sent no status in {timeout:g} s")
 
     def _daemon_config(self) -> Path:
-        from ..rig import LIMITS, write_config  # noqa: PLC0415 (the daemon's own test rig)
+        from ..rig import (  # noqa: PLC0415 (the daemon's own test rig)
+            LIMITS,
+            PRESETS_FRUGAL_EXCLUDED,
+            write_config,
+        )
 
         pset, set_id = shipped_set()
         limits = {
@@ -174,12 +177,9 @@ class ChairHandle:
                 "allowed": [i for i in range(len(pset)) if i != EXCLUDED],
             },
         }
-        from ..rig import PRESETS  # noqa: PLC0415
-
-        # balanced first (in force at start: the target mark sits on no extreme), careful last
-        rank = {"balanced": 0, "fast": 1, "careful": 2}
-        presets = sorted(PRESETS, key=lambda p: rank[p["name"]])
-        return write_config(self.workdir / "daemon", limits=limits, modes={"presets": presets})
+        return write_config(
+            self.workdir / "daemon", limits=limits, modes={"presets": PRESETS_FRUGAL_EXCLUDED}
+        )
 
 
 @contextlib.contextmanager

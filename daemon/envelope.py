@@ -163,6 +163,7 @@ class SafetyEnvelope:
             self._view,
             path=zones.memory_path,
             reach=self._radius + zones.lookahead,
+            odometry_error=zones.odometry_error,
         )
         self._readings: tuple[AgedReading, ...] = ()  # this tick's
         self._v = 0.0

@@ -22,6 +22,16 @@ for the same edge is not kept again.
 Only the two edge points per frame are kept, not the whole window: a window's worst-case
 arc lies in front of every flat surface it sees, and remembering whole arcs would wall
 the chair in with points that are not there.
+
+An edge point is a worst case: the window's nearest return may have been anywhere in it.
+While a kept point is back in view (the chair turned), the laser looks at it again, and a
+valid reading of its window beyond it (by ``REFUTE_MARGIN`` plus the odometry's drift
+since) means nothing is there: the point is dropped. Out of view again it would otherwise
+stand beside the chair as a phantom — one such point, left by a turn on the spot, held a
+policy driving along a corridor for good (issue #9, E1: the demo's balanced phase wedged
+behind a point at the footprint's edge that the laser had seen to be 1 m clear). A real
+obstacle is never dropped this way: the laser, which the zones trust in view anyway, sees
+it there, and what leaves the view again is kept again at the edge it crosses.
 """
 
 from __future__ import annotations
@@ -39,6 +49,9 @@ FloatArray = npt.NDArray[np.float64]
 
 #: A new edge point this close to one already kept for the same edge is not kept again, m.
 MERGE = 0.01
+#: A kept point back in view is dropped when its window reads this much beyond it, m
+#: (plus the odometry's drift over the path driven since the point was kept).
+REFUTE_MARGIN = 0.03
 
 
 def to_frame(points: FloatArray, pose: Pose) -> FloatArray:
@@ -56,6 +69,8 @@ class SideMemory:
         view: The laser's field of view.
         path: Points are forgotten once the chair drove this far since, m.
         reach: Points farther than this from the chair are of no interest, m.
+        odometry_error: The odometry's drift per metre driven (a kept point's position
+            is that uncertain), for dropping the points the laser sees past.
     """
 
     def __init__(
@@ -65,7 +80,11 @@ class SideMemory:
         *,
         path: float,
         reach: float,
+        odometry_error: float = 0.1,
     ) -> None:
+        self._lows = np.array([w.low for w in windows])
+        self._highs = np.array([w.high for w in windows])
+        self._drift = odometry_error
         self._edges = (
             (windows[0].index, windows[0].low),
             (windows[-1].index, windows[-1].high),
@@ -76,7 +95,7 @@ class SideMemory:
         self._last: float | None = None
         # (path when seen, x, y, segment), oldest first
         self._points: deque[tuple[float, float, float, int]] = deque()
-        # the same as an (N, 3) array of (x, y, segment), built again only after a change
+        # the same as an (N, 4) array of (x, y, segment, path), built again after a change
         self._array: FloatArray | None = None
 
     def observe(self, stamp: float, pose: Pose, path: float, ranges: FloatArray) -> None:
@@ -95,6 +114,7 @@ class SideMemory:
             if not self._kept_near(x, y, segment):
                 self._points.append((path, x, y, segment))
                 self._array = None
+        self._refute(pose, path, ranges)
         while self._points and self._points[0][0] < path - self._path:
             self._points.popleft()
             self._array = None
@@ -112,10 +132,33 @@ class SideMemory:
         near = np.hypot(arr[same, 0] - x, arr[same, 1] - y) <= MERGE
         return bool(near.any())
 
+    def _refute(self, pose: Pose, path: float, ranges: FloatArray) -> None:
+        """Drop the kept points in view whose window's reading lies beyond them."""
+        if not self._points:
+            return
+        arr = self._kept()
+        local = to_frame(arr[:, :2], pose)
+        lx, ly = local[:, 0] - self._view.mount[0], local[:, 1] - self._view.mount[1]
+        bearing, dist = np.arctan2(ly, lx), np.hypot(lx, ly)
+        inside = (bearing >= self._lows[0]) & (bearing <= self._highs[-1])
+        inside &= dist <= self._view.range
+        if not inside.any():
+            return
+        window = np.minimum(np.searchsorted(self._highs, bearing), len(self._highs) - 1)
+        reading = ranges[window]  # inf: nothing in range; nan (invalid) never refutes
+        margin = REFUTE_MARGIN + self._drift * (path - arr[:, 3])
+        with np.errstate(invalid="ignore"):
+            refuted = inside & (reading > dist + margin)
+        if not refuted.any():
+            return
+        keep = ~refuted
+        self._points = deque(p for p, k in zip(self._points, keep, strict=True) if k)
+        self._array = None
+
     def _kept(self) -> FloatArray:
-        """The kept points as an (N, 3) array of (x, y, segment)."""
+        """The kept points as an (N, 4) array of (x, y, segment, path when seen)."""
         if self._array is None:
-            self._array = np.array([(x, y, seg) for _, x, y, seg in self._points])
+            self._array = np.array([(x, y, seg, s) for s, x, y, seg in self._points])
         return self._array
 
     def nearest(self, pose: Pose) -> float:

@@ -427,6 +427,64 @@ def test_the_side_memory_of_a_standing_chair_stays_small():
     assert 2 < len(memory) <= 2 * 151
 
 
+@pytest.mark.safety("SR-ZONE-06")
+def test_a_remembered_point_the_laser_sees_past_does_not_wedge_the_chair():
+    # issue #9 E1, the demo's balanced phase: the left segment read 0.26 m (its nearest
+    # return somewhere in 54-90 degrees), so the side memory kept the worst case, a point
+    # at the left edge. A turn on the spot brought that point into view, where the laser
+    # saw nothing; driving on, it left the view again beside the chair, at the inflated
+    # footprint's edge, and held the policy's straight-ahead command for good.
+    env = envelope()
+    t, v, w = 0.0, 0.0, 0.0
+    clear = (FREE,) * 5
+
+    def step(ranges, motion):
+        nonlocal t, v, w
+        result = env.apply(tick(t, ranges=ranges, odometry=(v, w)), motion, frozenset())
+        v, w, t = result.v, result.omega, t + DT
+        return result
+
+    for _ in range(5):
+        step((FREE, FREE, FREE, FREE, 0.26), Motion(0.0, 0.0, Source.JOYSTICK))
+    while env.odometer.pose.theta < math.radians(100):  # the point swings into view
+        step(clear, Motion(0.0, 0.5, Source.JOYSTICK))
+    for _ in range(50):
+        step(clear, Motion(0.0, 0.0, Source.JOYSTICK))
+    start = env.odometer.path
+    held = sum(step(clear, Motion(0.3, 0.0, Source.POLICY)).hold for _ in range(150))
+    assert held == 0
+    assert env.odometer.path - start > 0.5  # it was 0.0: held on every tick
+
+
+def test_the_side_memory_drops_a_point_only_where_the_laser_sees_past_it():
+    from paretochair.daemon.obstacles import SideMemory  # noqa: PLC0415
+    from paretochair.daemon.retrace import Pose  # noqa: PLC0415
+    from paretochair.daemon.zones import View, segment_windows  # noqa: PLC0415
+
+    laser = config().chair.laser
+
+    def memory_after(reading_in_view):
+        memory = SideMemory(
+            segment_windows(laser),
+            View(laser.mount, laser.fov / 2, laser.range),
+            path=1.5,
+            reach=1.5,
+        )
+        # a point kept at the left edge, 0.5 m from the laser (the mount is at x = 0.2)
+        memory.observe(0.0, Pose(0.0, 0.0, 0.0), 0.0, np.array([np.inf] * 4 + [0.5]))
+        # turned 30 degrees left on the spot: the point lies in segment 4's window
+        # (54-90 degrees) again, at 56 degrees and 0.40 m from the laser
+        ranges = np.array([np.inf] * 4 + [reading_in_view])
+        memory.observe(0.05, Pose(0.0, 0.0, math.radians(30)), 0.0, ranges)
+        return len(memory)
+
+    assert memory_after(np.inf) == 0  # nothing in range there: dropped
+    assert memory_after(1.0) == 1  # seen past: dropped (the new edge point is kept)
+    assert memory_after(0.40) == 2  # seen there: kept
+    assert memory_after(0.3) == 2  # something nearer: the point may be behind it
+    assert memory_after(np.nan) == 1  # an invalid reading proves nothing: kept
+
+
 @pytest.mark.safety("SR-ZONE-01")
 @pytest.mark.parametrize("segment", range(5))
 def test_a_command_the_zones_let_through_is_not_then_held_by_the_hard_check(segment):

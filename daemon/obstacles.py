@@ -37,7 +37,6 @@ it there, and what leaves the view again is kept again at the edge it crosses.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 import numpy.typing as npt
@@ -93,10 +92,8 @@ class SideMemory:
         self._path = path
         self._reach = reach
         self._last: float | None = None
-        # (path when seen, x, y, segment), oldest first
-        self._points: deque[tuple[float, float, float, int]] = deque()
-        # the same as an (N, 4) array of (x, y, segment, path), built again after a change
-        self._array: FloatArray | None = None
+        # one row per kept point, oldest first: x, y (odometry frame), segment, path when seen
+        self._kept = np.zeros((0, 4))
 
     def observe(self, stamp: float, pose: Pose, path: float, ranges: FloatArray) -> None:
         """A new range frame taken at ``pose`` (ranges per segment: inf free, nan invalid)."""
@@ -105,6 +102,7 @@ class SideMemory:
         self._last = stamp
         mx, my = self._view.mount
         c, s = math.cos(pose.theta), math.sin(pose.theta)
+        new = []
         for segment, bearing in self._edges:
             d = float(ranges[segment])
             if not math.isfinite(d):
@@ -112,32 +110,33 @@ class SideMemory:
             lx, ly = mx + d * math.cos(bearing), my + d * math.sin(bearing)
             x, y = pose.x + c * lx - s * ly, pose.y + s * lx + c * ly
             if not self._kept_near(x, y, segment):
-                self._points.append((path, x, y, segment))
-                self._array = None
+                new.append((x, y, float(segment), path))
+        if new:
+            self._kept = np.vstack([self._kept, new])
         self._refute(pose, path, ranges)
-        while self._points and self._points[0][0] < path - self._path:
-            self._points.popleft()
-            self._array = None
+        kept = self._kept
+        if len(kept) and kept[0, 3] < path - self._path:  # oldest first: a cheap test
+            self._kept = kept[kept[:, 3] >= path - self._path]
 
     def __len__(self) -> int:
         """Points kept."""
-        return len(self._points)
+        return len(self._kept)
 
     def _kept_near(self, x: float, y: float, segment: int) -> bool:
         """A point within ``MERGE`` of (x, y) is kept for ``segment``'s edge already."""
-        if not self._points:
+        kept = self._kept
+        if not len(kept):
             return False
-        arr = self._kept()
-        same = arr[:, 2] == segment
-        near = np.hypot(arr[same, 0] - x, arr[same, 1] - y) <= MERGE
+        dx, dy = kept[:, 0] - x, kept[:, 1] - y
+        near = (dx * dx + dy * dy <= MERGE * MERGE) & (kept[:, 2] == segment)
         return bool(near.any())
 
     def _refute(self, pose: Pose, path: float, ranges: FloatArray) -> None:
         """Drop the kept points in view whose window's reading lies beyond them."""
-        if not self._points:
+        kept = self._kept
+        if not len(kept):
             return
-        arr = self._kept()
-        local = to_frame(arr[:, :2], pose)
+        local = to_frame(kept[:, :2], pose)
         lx, ly = local[:, 0] - self._view.mount[0], local[:, 1] - self._view.mount[1]
         bearing, dist = np.arctan2(ly, lx), np.hypot(lx, ly)
         inside = (bearing >= self._lows[0]) & (bearing <= self._highs[-1])
@@ -146,33 +145,24 @@ class SideMemory:
             return
         window = np.minimum(np.searchsorted(self._highs, bearing), len(self._highs) - 1)
         reading = ranges[window]  # inf: nothing in range; nan (invalid) never refutes
-        margin = REFUTE_MARGIN + self._drift * (path - arr[:, 3])
+        margin = REFUTE_MARGIN + self._drift * (path - kept[:, 3])
         with np.errstate(invalid="ignore"):
             refuted = inside & (reading > dist + margin)
-        if not refuted.any():
-            return
-        keep = ~refuted
-        self._points = deque(p for p, k in zip(self._points, keep, strict=True) if k)
-        self._array = None
-
-    def _kept(self) -> FloatArray:
-        """The kept points as an (N, 4) array of (x, y, segment, path when seen)."""
-        if self._array is None:
-            self._array = np.array([(x, y, seg, s) for s, x, y, seg in self._points])
-        return self._array
+        if refuted.any():
+            self._kept = kept[~refuted]
 
     def nearest(self, pose: Pose) -> float:
         """Distance from the chair at ``pose`` to the nearest point kept, in view or not, m."""
-        if not self._points:
+        if not len(self._kept):
             return math.inf
-        local = to_frame(self._kept()[:, :2], pose)
+        local = to_frame(self._kept[:, :2], pose)
         return float(np.min(np.hypot(local[:, 0], local[:, 1])))
 
     def points(self, pose: Pose) -> tuple[FloatArray, FloatArray]:
         """Remembered points now out of view and within reach, in the current chair frame."""
-        if not self._points:
+        arr = self._kept
+        if not len(arr):
             return np.zeros((0, 2)), np.zeros(0)
-        arr = self._kept()
         local = to_frame(arr[:, :2], pose)
         keep = ~self._view.sees(local[:, 0], local[:, 1]) & (
             np.hypot(local[:, 0], local[:, 1]) <= self._reach

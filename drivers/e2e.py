@@ -279,7 +279,9 @@ class E2EMonitor:
 
     __slots__ = (
         "_bad",
+        "_cached",
         "_cfg",
+        "_in_window",
         "_ok",
         "_reference",
         "_window",
@@ -301,11 +303,15 @@ class E2EMonitor:
         self._reference: int | None = None
         self.last_ok: float | None = None
         self._window: deque[CheckResult] = deque()
+        # the window's results by kind, kept as the window changes (read every tick)
+        self._in_window: dict[CheckResult, int] = dict.fromkeys(CheckResult, 0)
         self._ok = 0
         self._bad = 0
         self.lost = 0
         self.timeouts = 0
         self.results: Counter[CheckResult] = Counter()
+        # the last status read, while nothing changed since (None: changed)
+        self._cached: SupervisionStatus | None = None
 
     # ------------------------------------------------------------------ E2E profile
 
@@ -359,7 +365,9 @@ class E2EMonitor:
             self.timeouts += 1
             self.state = E2EState.NO_DATA
             self._window.clear()
+            self._in_window = dict.fromkeys(CheckResult, 0)
             self._ok = self._bad = 0
+            self._cached = None
             return True
         return False
 
@@ -374,6 +382,7 @@ class E2EMonitor:
             True if the frame is to be delivered (ok and the message valid).
         """
         self.expire(now)
+        self._cached = None
         self.results[result] += 1
         ok = result in OK_RESULTS
         if ok:
@@ -390,11 +399,14 @@ class E2EMonitor:
     def _push(self, result: CheckResult, ok: bool) -> None:
         window = self._window
         if len(window) == self._cfg.window_size:
-            if window.popleft() in OK_RESULTS:
+            dropped = window.popleft()
+            self._in_window[dropped] -= 1
+            if dropped in OK_RESULTS:
                 self._ok -= 1
             else:
                 self._bad -= 1
         window.append(result)
+        self._in_window[result] += 1
         if ok:
             self._ok += 1
         else:
@@ -415,7 +427,7 @@ class E2EMonitor:
 
     def window_counts(self) -> WindowCounts:
         """The results in the current window, by kind."""
-        seen = Counter(self._window)
+        seen = self._in_window
         return WindowCounts(
             ok=seen[CheckResult.OK] + seen[CheckResult.OK_SOME_LOST],
             repeated=seen[CheckResult.REPEATED],
@@ -424,11 +436,18 @@ class E2EMonitor:
         )
 
     def status(self, now: float) -> SupervisionStatus:
-        """The supervision as of read time ``now`` (nothing changes)."""
+        """The supervision as of read time ``now`` (nothing changes).
+
+        The daemon reads every message's status each tick; one that has not changed since
+        the last read (no frame, no time-out, the same ``timed_out``) is that same object.
+        """
         timeout = self.timeout
         last = self.last_ok
         timed_out = last is None or (timeout is not None and now - last > timeout)
-        return SupervisionStatus(
+        cached = self._cached
+        if cached is not None and cached.timed_out == timed_out:
+            return cached
+        self._cached = status = SupervisionStatus(
             message=self.name,
             state=self.state,
             window=self.window_counts(),
@@ -440,6 +459,7 @@ class E2EMonitor:
             timeout=timeout,
             timed_out=timed_out,
         )
+        return status
 
 
 def counter_status(result: CheckResult, trusted: bool) -> CounterStatus:

@@ -296,3 +296,45 @@ def test_alive_counter_wraps_at_14():
     assert seen == [13, 14, 0, 1]
     with pytest.raises(DriverConfigError):
         AliveCounter(15)
+
+
+_EVENT = st.tuples(
+    st.sampled_from(["next", "same", "jump", "error"]),
+    st.sampled_from([PERIOD, PERIOD, PERIOD, 3 * PERIOD, 0.5]),  # 0.5 s: a time-out
+    st.booleans(),  # read the status after this event
+)
+
+
+def _replay(events, cfg):
+    """A fresh monitor fed ``events``; the last event's time."""
+    m = E2EMonitor("M", cfg, PERIOD)
+    t, counter = 0.0, 0
+    for kind, gap, _ in events:
+        t += gap
+        if kind == "error":
+            m.error(t)
+            continue
+        counter = {"next": counter + 1, "same": counter, "jump": counter + 7}[kind] % 15
+        m.check(counter, t)
+    return m, t
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(_EVENT, min_size=1, max_size=40))
+def test_a_status_read_again_and_again_equals_one_read_once(events):
+    # the monitor hands out the same status object while nothing changed (the daemon
+    # reads every message's status each tick): reading it often must never show a
+    # stale window, state, count or time-out against a monitor read only once
+    cfg = E2EConfig(timeout_cycles=5.0, min_timeout_s=0.1)
+    often = E2EMonitor("M", cfg, PERIOD)
+    t, counter = 0.0, 0
+    for i, (kind, gap, read) in enumerate(events):
+        t += gap
+        if kind == "error":
+            often.error(t)
+        else:
+            counter = {"next": counter + 1, "same": counter, "jump": counter + 7}[kind] % 15
+            often.check(counter, t)
+        for now in (t, t + 0.3) if read else ():
+            once, _ = _replay(events[: i + 1], cfg)
+            assert often.status(now) == once.status(now)

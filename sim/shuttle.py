@@ -228,8 +228,8 @@ class ShuttleRules:
             cons.append(
                 Constraint(
                     "stopping",
-                    "the chair could not stop (reaction + hold ramp + margin) within the "
-                    "free distance ahead it could see",
+                    "the chair could not stop (reaction + the envelope's slow-down ramp + "
+                    "margin) within the free distance ahead it could see",
                 )
             )
         return tuple(cons)

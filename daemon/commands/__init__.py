@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from . import can, caregiver, demo, evolve, policies, replay_ticks, run, sim, version
+from . import can, caregiver, demo, evolve, policies, replay_ticks, report, run, sim, version
 
 Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
 
@@ -20,4 +20,5 @@ COMMANDS: tuple[Register, ...] = (
     sim.register,
     can.register,
     caregiver.register,
+    report.register,
 )

@@ -131,18 +131,47 @@ class _Watch:
             self.limited[why.split(" ")[0]] += 1
 
 
-def run(args: argparse.Namespace) -> int:
-    """Drive the three phases through the daemon, print what the bus shows, draw it."""
-    set_path = Path(args.set) if args.set else shipped_set_path()
-    set_file = load_set_file(set_path)  # refuse a broken set here, naming the file
-    pset = set_file.pset
-    if not (math.isfinite(args.minutes) and args.minutes > 0):
-        raise DaemonError(f"--minutes must be > 0, got {args.minutes}")
-    world = load_world(args.world)
-    out = Path(args.out)
+@dataclass(frozen=True, eq=False)
+class PhasedRun:
+    """The three phases as they crossed the bus (what :func:`drive_phases` returns)."""
+
+    rows: list[PhaseRow]
+    """One row per phase, in the order A -> C -> B."""
+    frames: Frames
+    """The decoded frame log."""
+    trajectory: Trajectory
+    """The dead-reckoned path (odometry frames), contacts from the simulator."""
+    starts: list[float]
+    """Simulated start time of each phase, s."""
+    end: float
+    """Simulated end of the run, s."""
+    sim_time: float
+    """Simulated seconds."""
+    wall_time: float
+    """Wall seconds."""
+    speed_factor: float
+    """Simulated over wall time."""
+    timeouts: int
+    """The motor controller's command time-outs."""
+    deadline_misses: int
+    """The daemon's late ticks."""
+    watch: _Watch
+    """The envelope's interventions, tick by tick."""
+    log_path: Path
+    """The frame log."""
+
+
+def drive_phases(set_path: Path, world: World, out: Path, minutes: float) -> PhasedRun:
+    """Drive the three phases through the daemon over the virtual bus; read them back.
+
+    Raises:
+        DaemonError: on a bad ``minutes``; the daemon's and the set loader's errors.
+    """
+    if not (math.isfinite(minutes) and minutes > 0):
+        raise DaemonError(f"--minutes must be > 0, got {minutes}")
     out.mkdir(parents=True, exist_ok=True)
     loaded = load_config(demo_config(out, set_path))
-    phase_s = args.minutes * 60.0
+    phase_s = minutes * 60.0
     starts = [FIRST_PHASE_AT + i * phase_s for i in range(len(PHASES))]
     end = starts[-1] + phase_s
     log_path = out / "frames.blf"
@@ -158,27 +187,53 @@ def run(args: argparse.Namespace) -> int:
         chair.stop()
         truth = chair.node.trajectory()
         summary = chair.node.summary()
+        misses = daemon.loop.deadline_misses
     frames = read_frames(log_path)
+    return PhasedRun(
+        rows=_phase_rows(world, frames, truth, starts, end),
+        frames=frames,
+        trajectory=frames.trajectory(world, truth),
+        starts=starts,
+        end=end,
+        sim_time=summary.sim_time,
+        wall_time=summary.wall_time,
+        speed_factor=summary.speed_factor,
+        timeouts=summary.motor.timeouts,
+        deadline_misses=misses,
+        watch=watch,
+        log_path=log_path,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Drive the three phases through the daemon, print what the bus shows, draw it."""
+    set_path = Path(args.set) if args.set else shipped_set_path()
+    set_file = load_set_file(set_path)  # refuse a broken set here, naming the file
+    pset = set_file.pset
+    if not (math.isfinite(args.minutes) and args.minutes > 0):
+        raise DaemonError(f"--minutes must be > 0, got {args.minutes}")
+    world = load_world(args.world)
+    out = Path(args.out)
+    done = drive_phases(set_path, world, out, args.minutes)
     print(
         f"{set_path.name}: {len(pset)} policies ({int(pset.feasible.sum())} feasible), "
         f"evolved for {pset.provenance.problem} with {pset.provenance.evaluations} evaluations"
     )
     print(
         f"daemon + simulated chair ({world.name}) over the virtual CAN bus: "
-        f"{summary.sim_time:.0f} s simulated in {summary.wall_time:.0f} s "
-        f"({summary.speed_factor:.1f}x real time), {args.minutes:g} min per phase, autonomous"
+        f"{done.sim_time:.0f} s simulated in {done.wall_time:.0f} s "
+        f"({done.speed_factor:.1f}x real time), {args.minutes:g} min per phase, autonomous"
     )
-    rows = _phase_rows(world, frames, truth, starts, end)
-    _print_table(rows, pset.values)
-    _print_safety(frames, watch, summary.motor.timeouts, daemon.loop.deadline_misses)
-    traj = frames.trajectory(world, truth)
-    trajectory = traj.save(out / "trajectory.csv")
+    _print_table(done.rows, pset.values)
+    _print_safety(done.frames, done.watch, done.timeouts, done.deadline_misses)
+    trajectory = done.trajectory.save(out / "trajectory.csv")
     switches = [
-        (t, f"{p.name} (policy {r.policy})") for t, p, r in zip(starts, PHASES, rows, strict=True)
+        (t, f"{p.name} (policy {r.policy})")
+        for t, p, r in zip(done.starts, PHASES, done.rows, strict=True)
     ]
-    course = render_course(world, out / "course.png", traj)
-    speed = render_speed(traj, out / "speed.png", switches=switches)
-    for path in (trajectory, course, speed, log_path):
+    course = render_course(world, out / "course.png", done.trajectory)
+    speed = render_speed(done.trajectory, out / "speed.png", switches=switches)
+    for path in (trajectory, course, speed, done.log_path):
         print(f"wrote {path}")
     return 0
 
@@ -288,18 +343,26 @@ def count_laps(world: World, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Row:
+class PhaseRow:
+    """What one phase did, read back from the bus."""
+
     name: str
+    """The preset's name."""
     policy: int | None
+    """The policy the daemon drove with most (its status frames); None: none drove."""
     laps: int
+    """Legs completed in the phase (dead-reckoned)."""
     median: float
+    """Median forward speed, m/s (odometry)."""
     power: float
+    """Σ 5|v| + 5|ω| per 50 ms step over the phase (odometry)."""
     contacts: int
+    """Steps in contact (the simulator's)."""
 
 
 def _phase_rows(
     world: World, frames: Frames, truth: Trajectory, starts: list[float], end: float
-) -> list[_Row]:
+) -> list[PhaseRow]:
     traj = frames.trajectory(world, truth)
     rows = []
     bounds = [*starts, end]
@@ -313,7 +376,7 @@ def _phase_rows(
         dt = np.diff(traj.t[sel], prepend=lo) if sel.any() else np.zeros(0)
         in_truth = (truth.t >= lo) & (truth.t < hi)
         rows.append(
-            _Row(
+            PhaseRow(
                 name=preset.name,
                 policy=policies.most_common(1)[0][0] if policies else None,
                 laps=int(traj.lap[sel][-1] - traj.lap[sel][0]) if sel.any() else 0,
@@ -325,7 +388,7 @@ def _phase_rows(
     return rows
 
 
-def _print_table(rows: list[_Row], values: np.ndarray) -> None:
+def _print_table(rows: list[PhaseRow], values: np.ndarray) -> None:
     print(
         f"\n{'phase':9} {'policy':>6} {'laps':>5} {'median m/s':>10} {'power':>9} {'contacts':>8}"
     )

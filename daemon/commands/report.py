@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from ..report.budget import FULL, QUICK
-from ..report.build import QUICK_BANNER, build_report
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -34,6 +31,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the report; print where it went."""
+    # Imported when run: the report composes the demo command (a cycle at import time).
+    from ..report.budget import FULL, QUICK  # noqa: PLC0415
+    from ..report.build import QUICK_BANNER, build_report  # noqa: PLC0415
+
     budgets = QUICK if args.quick else FULL
     built = build_report(Path(args.out), budgets, progress=not args.no_progress)
     if args.quick:

@@ -17,7 +17,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -164,7 +164,7 @@ def run_anthrax(
         meter.settings = {
             "days": str(budgets.fig4_days),
             "repetitions": str(budgets.fig4_repetitions),
-            "rule": f"nearest to {list(FIG4_TARGETS)} on normalised loss of life",
+            "rule": f"nearest to {[float(t) for t in FIG4_TARGETS]} on normalised loss of life",
         }
     with metered("anthrax NSGA2-LS vs NSGA-II", records) as meter:
         nodes = budgets.anthrax_compare_nodes
@@ -299,13 +299,14 @@ def _seven_policies(
         picked.append(pick)
     counted = with_outbreak_count(model)
     rng = np.random.default_rng(SIM_SEED)
-    lives, ratios, rows = [], [], []
+    lives, ratios, rows, hours_list = [], [], [], []
     undiscounted = []
     for k, i in enumerate(picked):
         m = members[i]
         spec = problems[m.nodes].spec
         totals = simulate(counted, spec, m.genome, b.fig4_days, b.fig4_repetitions, rng)
         ratio = totals[:, 1] / np.maximum(totals[:, 3], 1.0)
+        hours_list.append(float(totals[:, 2].mean()))
         lives.append(totals[:, 0] / 1000.0)
         ratios.append(ratio)
         exact = FSCEvaluator(model, spec).expected_totals(m.genome, b.fig4_days)
@@ -328,7 +329,9 @@ def _seven_policies(
     und = np.array(undiscounted)
     flags = []
     for j, name in enumerate(model.objective_names):
-        if not np.array_equal(np.argsort(disc[:, j], kind="stable"), np.argsort(und[:, j], kind="stable")):
+        if not np.array_equal(
+            np.argsort(disc[:, j], kind="stable"), np.argsort(und[:, j], kind="stable")
+        ):
             flags.append(name)
     doc.text(
         f"Rule (stated before the run): the member nearest to each normalised loss of life "
@@ -369,8 +372,8 @@ def _seven_policies(
     )
     fig, ax = subplots(figsize=(7, 4.5))
     mx = np.array([v.mean() for v in lives])
+    hours = np.array(hours_list)
     my = np.array([v.mean() for v in ratios])
-    hours = np.array([float(r[7]) for r in rows])
     ax.errorbar(
         mx,
         my,
@@ -405,7 +408,8 @@ def _statistics(
 ) -> list[Comparison]:
     doc.heading("Anthrax: NSGA2-LS over evaluations, and against NSGA-II")
     fig = plot_curves(
-        {f"NSGA2-LS {k} nodes": runs for k, runs in ours.items()} | {f"NSGA-II {nodes} nodes": theirs},
+        {f"NSGA2-LS {k} nodes": runs for k, runs in ours.items()}
+        | {f"NSGA-II {nodes} nodes": theirs},
         "anthrax: archive hypervolume over evaluations (median, IQR band)",
     )
     doc.figure(fig, "anthrax_hypervolume", "Anthrax hypervolume over evaluations.")
@@ -453,8 +457,3 @@ def _statistics(
     )
     doc.table(["algorithm", "runs", "hypervolume", "additive ε", "evaluations"], rows)
     return [hv, ep]
-
-
-def sizes_of(runs: Sequence[RunOutcome]) -> list[int]:
-    """Front sizes of the runs (for the text)."""
-    return [len(r.front) for r in runs]

@@ -60,6 +60,10 @@ class Budgets:
     """Steps per transfer trial."""
     workers: int
     """Worker processes of the optimisation runs (results do not depend on it)."""
+    seed_shuttle_runs: bool = False
+    """Seed both algorithms' initial shuttle-run populations with the shipped set's
+    policies (quick only: at its tiny budget random RNNs rarely reach a goal, and the
+    attainment figures need feasible fronts)."""
 
     def estimate_seconds(self) -> dict[str, float]:
         """Expected wall time per part, from the rates measured on this machine."""
@@ -82,8 +86,8 @@ class Budgets:
         parts["switching through the daemon"] = (
             3 * self.switching_minutes * 60 / SWITCHING_SPEED_FACTOR
         )
-        parts["transfer (pymunk)"] = 2 * 3 * self.transfer_trials * self.transfer_steps / (
-            PYMUNK_STEPS_PER_S
+        parts["transfer (pymunk)"] = (
+            2 * 3 * self.transfer_trials * self.transfer_steps / (PYMUNK_STEPS_PER_S)
         )
         return parts
 
@@ -117,13 +121,14 @@ QUICK = Budgets(
     fig4_days=1000,
     fig4_repetitions=10,
     shuttle_seeds=2,
-    shuttle_evaluations=200,
-    shuttle_steps=300,
+    shuttle_evaluations=600,
+    shuttle_steps=1000,
     population=20,
     speed_trials=6,
-    speed_steps=300,
-    switching_minutes=0.25,
+    speed_steps=1200,
+    switching_minutes=0.5,
     transfer_trials=3,
-    transfer_steps=300,
+    transfer_steps=1200,
     workers=0,
+    seed_shuttle_runs=True,
 )

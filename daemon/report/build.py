@@ -67,7 +67,9 @@ def announce(b: Budgets, stream: TextIO) -> None:
     stream.flush()
 
 
-def build_report(out: Path, b: Budgets, *, progress: bool = True, stream: TextIO = sys.stderr) -> Built:
+def build_report(
+    out: Path, b: Budgets, *, progress: bool = True, stream: TextIO = sys.stderr
+) -> Built:
     """Run every experiment with budgets ``b`` and write ``out/results.md`` and figures.
 
     Raises:
@@ -122,8 +124,14 @@ def build_report(out: Path, b: Budgets, *, progress: bool = True, stream: TextIO
             for c in comparisons
         ],
     )
-    doc.heading("The paper's numbers beside ours" + (" (QUICK: not the report's)" if b.mode == "quick" else ""))
-    doc.table(["quantity", "paper", "ours"], [list(r) for r in (*anthrax.paper_rows, *shuttle.paper_rows, *switching)])
+    doc.heading(
+        "The paper's numbers beside ours"
+        + (" (QUICK: not the report's)" if b.mode == "quick" else "")
+    )
+    doc.table(
+        ["quantity", "paper", "ours"],
+        [list(r) for r in (*anthrax.paper_rows, *shuttle.paper_rows, *switching)],
+    )
     seconds = time.monotonic() - started
     machine = this_machine()
     doc.heading("Budgets, wall times, seeds, machine")

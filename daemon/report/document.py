@@ -11,12 +11,12 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, SupportsFloat
 
 import matplotlib
 
 matplotlib.use("Agg")  # the report draws files, never windows (before pyplot loads)
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 
 @dataclass
@@ -44,7 +44,7 @@ class Document:
         for p in paragraphs:
             self.lines += [p, ""]
 
-    def number(self, value: float, fmt: str = ".3g", where: str = "") -> str:
+    def number(self, value: SupportsFloat, fmt: str = ".3g", where: str = "") -> str:
         """``value`` formatted, remembered for the finiteness check."""
         v = float(value)
         self.numbers.append((f"{self.section}: {where}" if where else self.section, v))

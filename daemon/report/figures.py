@@ -28,9 +28,7 @@ def plot_curves(groups: Mapping[str, Sequence[RunOutcome]], title: str) -> Any:
         if not runs:
             continue
         grid = _grid(runs)
-        ys = np.array(
-            [np.interp(grid, r.curve[:, 0], r.curve[:, 1], left=0.0) for r in runs]
-        )
+        ys = np.array([np.interp(grid, r.curve[:, 0], r.curve[:, 1], left=0.0) for r in runs])
         q1, q2, q3 = np.percentile(ys, [25, 50, 75], axis=0)
         (line,) = ax.plot(grid, q2, label=f"{label} ({len(runs)} runs)")
         ax.fill_between(grid, q1, q3, color=line.get_color(), alpha=0.2)
@@ -84,16 +82,24 @@ def plot_eaf(
     if len(difference):
         top = max(float(np.max(np.abs(difference[:, 4]))), 1e-9)
         for x1, y1, x2, y2, d in difference:
-            colour = (1.0, 0.0, 0.0, 0.15 + 0.6 * d / top) if d > 0 else (0.0, 0.0, 1.0, 0.15 - 0.6 * d / top)
+            colour = (
+                (1.0, 0.0, 0.0, 0.15 + 0.6 * d / top)
+                if d > 0
+                else (0.0, 0.0, 1.0, 0.15 - 0.6 * d / top)
+            )
             right.add_patch(
                 Rectangle((x1, y1), x2 - x1, y2 - y1, facecolor=colour, edgecolor="none")
             )
         finite = difference[:, :4][np.isfinite(difference[:, :4])]
         if finite.size:
-            right.set_xlim(np.nanmin(difference[:, [0, 2]][np.isfinite(difference[:, [0, 2]])]),
-                           np.nanmax(difference[:, [0, 2]][np.isfinite(difference[:, [0, 2]])]))
-            right.set_ylim(np.nanmin(difference[:, [1, 3]][np.isfinite(difference[:, [1, 3]])]),
-                           np.nanmax(difference[:, [1, 3]][np.isfinite(difference[:, [1, 3]])]))
+            right.set_xlim(
+                np.nanmin(difference[:, [0, 2]][np.isfinite(difference[:, [0, 2]])]),
+                np.nanmax(difference[:, [0, 2]][np.isfinite(difference[:, [0, 2]])]),
+            )
+            right.set_ylim(
+                np.nanmin(difference[:, [1, 3]][np.isfinite(difference[:, [1, 3]])]),
+                np.nanmax(difference[:, [1, 3]][np.isfinite(difference[:, [1, 3]])]),
+            )
     right.set_xlabel("−laps")
     right.set_ylabel("power (minimised)")
     right.set_title(f"EAF difference: red {labels[0]} better, blue {labels[1]} better")

@@ -11,7 +11,6 @@ algorithms are measured on what they found.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,20 +60,26 @@ class RunOutcome:
     """Wall time of the run."""
 
 
-def _feasible_min(problem: Problem, values: FloatArray, violations: FloatArray) -> FloatArray:
-    f = np.asarray(values, dtype=np.float64) * signs(problem.objectives)
-    ok = np.asarray(violations).reshape(len(f), -1).sum(axis=1) <= 0
-    return nondominated(f[ok]) if ok.any() else np.zeros((0, f.shape[1]))
-
-
 def run_nsga2ls(
-    problem: Problem, config: RunConfig, reference: FloatArray, workers: int
+    problem: Problem,
+    config: RunConfig,
+    reference: FloatArray,
+    workers: int,
+    initial: FloatArray | None = None,
 ) -> RunOutcome:
-    """One NSGA2-LS run with ``config`` (its seed, budget and operators)."""
+    """One NSGA2-LS run with ``config`` (its seed, budget and operators); ``initial``:
+    genomes that seed the initial population (the rest is uniform)."""
     t0 = time.monotonic()
     operators = operators_from_config(problem, config)
     with make_executor(worker_context(problem, operators), workers=workers) as executor:
-        result = evolve(problem, config, executor, reference_point=reference, operators=operators)
+        result = evolve(
+            problem,
+            config,
+            executor,
+            reference_point=reference,
+            operators=operators,
+            initial_genomes=initial,
+        )
     values = result.archive_values if result.archive_values is not None else result.values
     violations = (
         result.archive_violations if result.archive_violations is not None else result.violations
@@ -107,7 +112,7 @@ def _nondominated_rows(f: FloatArray) -> np.ndarray:
     """Indices of the non-dominated rows of ``f`` (first of duplicates)."""
     if len(f) == 0:
         return np.zeros(0, dtype=np.int64)
-    keep = []
+    keep: list[int] = []
     for i in range(len(f)):
         dominated = np.any(np.all(f <= f[i], axis=1) & np.any(f < f[i], axis=1))
         duplicate = any(np.array_equal(f[j], f[i]) for j in keep)
@@ -116,7 +121,7 @@ def _nondominated_rows(f: FloatArray) -> np.ndarray:
     return np.array(keep, dtype=np.int64)
 
 
-class _AsPymoo(PymooProblem):
+class _AsPymoo(PymooProblem):  # type: ignore[misc]
     """Our problem as a pymoo problem, minimisation form; each row gets its own seed."""
 
     def __init__(self, problem: Problem, seed: int) -> None:
@@ -160,15 +165,28 @@ class ArchiveCallback(Callback):  # type: ignore[misc]
 
 
 def run_nsga2(
-    problem: Problem, config: RunConfig, reference: FloatArray, evaluations_per_row: int = 1
+    problem: Problem,
+    config: RunConfig,
+    reference: FloatArray,
+    evaluations_per_row: int = 1,
+    initial: FloatArray | None = None,
 ) -> RunOutcome:
     """One pymoo NSGA-II run at the same budget, population and SBX/PM parameters.
 
     ``evaluations_per_row``: evaluation units one pymoo evaluation costs (a genome of a
     problem on K fixed scenarios costs K), so that both algorithms spend the same units.
+    ``initial``: genomes that seed the initial population, the rest drawn uniformly from
+    a generator seeded with the run's seed.
     """
     t0 = time.monotonic()
     n = problem.lower.shape[0]
+    sampling: Any = None
+    if initial is not None:
+        rng = np.random.default_rng(int(config.seed or 0))
+        given = np.clip(np.asarray(initial, dtype=np.float64), problem.lower, problem.upper)
+        given = given[: config.population]
+        rest = rng.uniform(problem.lower, problem.upper, (config.population - len(given), n))
+        sampling = np.vstack([given, rest])
     prob_var = config.pm_prob_var if config.pm_prob_var is not None else 1.0 / n
     algorithm = NSGA2(
         pop_size=config.population,
@@ -179,6 +197,7 @@ def run_nsga2(
             prob_exch=config.sbx_prob_exchange,
         ),
         mutation=PM(eta=config.pm_eta, prob_var=prob_var),
+        **({} if sampling is None else {"sampling": sampling}),
     )
     archive = ArchiveCallback()
     budget = max(config.population, int(config.evaluations or 0) // evaluations_per_row)
@@ -225,7 +244,3 @@ def _front_of(f: FloatArray, cv: FloatArray) -> FloatArray:
 
 def _hv_of(f: FloatArray, cv: FloatArray, reference: FloatArray) -> float:
     return hypervolume(_front_of(f, cv), reference)
-
-
-#: A progress hook: called with the evaluation units a finished run spent.
-Advance = Callable[[int], None]

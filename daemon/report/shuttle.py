@@ -31,7 +31,7 @@ from ...sim.kernel import TRACE_V, KernelBackend
 from ...sim.problem import ShuttleRunProblem
 from ...sim.pymunk_backend import PymunkBackend
 from ...sim.shuttle import DEPLOYABLE, ShuttleRules
-from ...sim.world import Box, World, load_world
+from ...sim.world import Box, Obstacle, World, load_world
 from ..problems import default_registry
 from .budget import Budgets
 from .document import Document, subplots
@@ -75,11 +75,13 @@ CORRIDOR = 0.1
 LOWER_GAIN = (0.7, 0.9)
 #: The other shipped world of the transfer test (given the noisy course's noise model).
 OTHER_WORLD = "pillar-room"
-#: The formulations the evolution statistics run, with their problem options.
+#: The formulations the evolution statistics run, with their problem options and their
+#: shipped set.
 FORMULATIONS: dict[str, dict[str, object]] = {
     "shuttle-run": {"contacts_as_constraint": True},
     "shuttle-run-deployable": {},
 }
+SHIPPED = {"shuttle-run": "shuttle-run-paper.json", "shuttle-run-deployable": "shuttle-run.json"}
 
 
 def shipped(name: str) -> ParetoSet:
@@ -197,7 +199,10 @@ def run_shuttle(
         _transfer(doc, spec, genomes, budgets)
         meter.simulated_steps = 2 * 3 * budgets.transfer_trials * budgets.transfer_steps
         meter.seeds += [TRANSFER_SEED + i for i in range(budgets.transfer_trials + 1)]
-        meter.settings = {"trials": str(budgets.transfer_trials), "steps": str(budgets.transfer_steps)}
+        meter.settings = {
+            "trials": str(budgets.transfer_trials),
+            "steps": str(budgets.transfer_steps),
+        }
     comparisons: list[Comparison] = []
     with metered("shuttle-run NSGA2-LS vs NSGA-II", records) as meter:
         doc.heading("Shuttle-run: NSGA2-LS over evaluations, against NSGA-II, attainment")
@@ -210,10 +215,9 @@ def run_shuttle(
             "contacts as a constraint (as its shipped set was evolved)."
         )
         for name, options in FORMULATIONS.items():
-            comparisons.append(_evolution(doc, name, options, budgets, meter.seeds, advance))
-        meter.evaluations = sum(
-            budgets.shuttle_seeds * budgets.shuttle_evaluations * 2 for _ in FORMULATIONS
-        )
+            comparison, spent = _evolution(doc, name, options, budgets, meter.seeds, advance)
+            comparisons.append(comparison)
+            meter.evaluations += spent
         meter.settings = {
             "seeds": str(budgets.shuttle_seeds),
             "evaluations per run": str(budgets.shuttle_evaluations),
@@ -234,9 +238,22 @@ def _fronts(
     ax.scatter(dm.legs, dm.power, marker="s", alpha=0.8, label="deployable (shipped), re-evaluated")
     for sets, measure, style in ((pp, pm, "k"), (dp, dm, "r")):
         for letter, (centre, around) in sets.items():
-            ax.scatter(measure.legs[around], measure.power[around], s=90, facecolors="none", edgecolors=style)
-            ax.annotate(letter[0], (measure.legs[centre], measure.power[centre]), color=style,
-                        xytext=(5, -12), textcoords="offset points", fontsize=11, weight="bold")
+            ax.scatter(
+                measure.legs[around],
+                measure.power[around],
+                s=90,
+                facecolors="none",
+                edgecolors=style,
+            )
+            ax.annotate(
+                letter[0],
+                (measure.legs[centre], measure.power[centre]),
+                color=style,
+                xytext=(5, -12),
+                textcoords="offset points",
+                fontsize=11,
+                weight="bold",
+            )
     ax.set_xlabel(f"legs in {ShuttleRules().steps:,} steps ({minutes:.1f} min)")
     ax.set_ylabel("power Σ 5|v| + 5|ω|")
     ax.set_title("shuttle-run fronts, one axis (circles: picks at ±0.1)")
@@ -254,10 +271,7 @@ def _fronts(
     )
     doc.figure(fig, "shuttle_fronts", "Shuttle-run fronts in one measure (Fig. 7).")
     table = []
-    for label, pset, measure, sets in (
-        ("paper", paper, pm, pp),
-        ("deployable", deployable, dm, dp),
-    ):
+    for label, measure, sets in (("paper", pm, pp), ("deployable", dm, dp)):
         for letter, (centre, around) in sets.items():
             table.append(
                 [
@@ -273,7 +287,17 @@ def _fronts(
                 ]
             )
     doc.table(
-        ["set", "pick", "policy", "picks at ±0.1", "legs", "legs/min", "mean path m/s", "power", "contacts"],
+        [
+            "set",
+            "pick",
+            "policy",
+            "picks at ±0.1",
+            "legs",
+            "legs/min",
+            "mean path m/s",
+            "power",
+            "contacts",
+        ],
         table,
     )
     best_paper = float(pm.legs.max())
@@ -301,7 +325,9 @@ def _speeds(
     seeds = np.array([SPEED_SEED + i for i in range(b.speed_trials)], dtype=np.uint64)
     letters = list(genomes)
     stacked = np.repeat(np.array([genomes[k] for k in letters]), len(seeds), axis=0)
-    run = PymunkBackend().run_detailed(world, spec, stacked, rules, np.tile(seeds, len(letters)), record=True)
+    run = PymunkBackend().run_detailed(
+        world, spec, stacked, rules, np.tile(seeds, len(letters)), record=True
+    )
     rng = np.random.default_rng(SPEED_SEED)
     fig, (left, right) = subplots(1, 2, figsize=(10, 4))
     table, rows = [], []
@@ -327,7 +353,13 @@ def _speeds(
                 str(contacts),
             ]
         )
-        rows.append((f"Fig. 8 median speed {letter}", f"{PAPER_MEDIANS[letter]:.2f} m/s (real robot)", f"{med:.3f} [{lo:.3f}, {hi:.3f}] m/s (pymunk)"))
+        rows.append(
+            (
+                f"Fig. 8 median speed {letter}",
+                f"{PAPER_MEDIANS[letter]:.2f} m/s (real robot)",
+                f"{med:.3f} [{lo:.3f}, {hi:.3f}] m/s (pymunk)",
+            )
+        )
     left.set_xlabel("translational speed, m/s")
     right.set_xlabel("|turn rate|, rad/s")
     left.set_ylabel("density")
@@ -342,7 +374,15 @@ def _speeds(
         "legs of 10.7 m, the paper's laps are its own."
     )
     doc.table(
-        ["policy", "median v m/s [CI]", "paper", "median |ω| rad/s [CI]", f"legs / trial", "paper laps / 3 min", "contacts"],
+        [
+            "policy",
+            "median v m/s [CI]",
+            "paper",
+            "median |ω| rad/s [CI]",
+            "legs / trial",
+            "paper laps / 3 min",
+            "contacts",
+        ],
         table,
     )
     doc.figure(fig, "shuttle_speeds", "Speed distributions of A, B, C (Fig. 8).")
@@ -357,8 +397,8 @@ def perturbed_course(world: World, rng: np.random.Generator) -> tuple[World, str
     factor = float(rng.uniform(1 - CORRIDOR, 1 + CORRIDOR))
     ys = [o.center[1] for o in world.obstacles if isinstance(o, Box)]
     mid = (min(ys) + max(ys)) / 2
-    moved = []
-    shifts = []
+    moved: list[Obstacle] = []
+    shifts: list[float] = []
     for o in world.obstacles:
         if not isinstance(o, Box):
             moved.append(o)
@@ -373,17 +413,22 @@ def perturbed_course(world: World, rng: np.random.Generator) -> tuple[World, str
             angle = rng.uniform(0, 2 * np.pi)
             r = MOVE_MAX * np.sqrt(rng.uniform())
             x, y = x + r * np.cos(angle), y + r * np.sin(angle)
-            shifts.append(r)
+            shifts.append(float(r))
         moved.append(dataclasses.replace(o, center=(float(x), float(y)), size=(float(w), float(h))))
     noise = dataclasses.replace(world.noise, actuation_gain=LOWER_GAIN)
     start = dataclasses.replace(world.start, y=mid + (world.start.y - mid) * factor)
     goal = (world.goal[0], mid + (world.goal[1] - mid) * factor)
     out = dataclasses.replace(
-        world, name=f"{world.name}-perturbed", obstacles=tuple(moved), noise=noise, start=start, goal=goal
+        world,
+        name=f"{world.name}-perturbed",
+        obstacles=tuple(moved),
+        noise=noise,
+        start=start,
+        goal=goal,
     )
+    moves = ", ".join(f"{s:.2f}" for s in shifts)
     what = (
-        f"corridor width × {factor:.3f}, obstacles moved {', '.join(f'{s:.2f}' for s in shifts)} m, "
-        f"actuation gains in {LOWER_GAIN}"
+        f"corridor width × {factor:.3f}, obstacles moved {moves} m, actuation gains in {LOWER_GAIN}"
     )
     return out, what
 
@@ -401,16 +446,19 @@ def _transfer(doc: Document, spec: RNNSpec, genomes: dict[str, FloatArray], b: B
     table = []
     minutes = b.transfer_steps * noisy.control_period / 60
     for world in (perturbed, other):
-        run = PymunkBackend().run_detailed(world, spec, stacked, rules, np.tile(seeds, len(letters)), record=True)
+        run = PymunkBackend().run_detailed(
+            world, spec, stacked, rules, np.tile(seeds, len(letters)), record=True
+        )
         for k, letter in enumerate(letters):
             sl = slice(k * len(seeds), (k + 1) * len(seeds))
             v = np.concatenate([t.v[1:] for t in run.trajectories[sl]])
             laps = run.batch.laps[sl]
+            spread = f"{doc.number(laps.min(), '.0f')}–{doc.number(laps.max(), '.0f')}"
             table.append(
                 [
                     world.name,
                     letter,
-                    f"{doc.number(np.median(laps), '.1f')} ({doc.number(laps.min(), '.0f')}–{doc.number(laps.max(), '.0f')})",
+                    f"{doc.number(np.median(laps), '.1f')} ({spread})",
                     str(int((run.batch.contact_steps[sl] > 0).sum())),
                     str(int(run.batch.contact_steps[sl].sum())),
                     doc.number(np.median(v), ".3f"),
@@ -423,7 +471,14 @@ def _transfer(doc: Document, spec: RNNSpec, genomes: dict[str, FloatArray], b: B
         "noisy course's noise model; a lap there is one run between its S and G."
     )
     doc.table(
-        ["course", "policy", "laps median (min–max)", "trials with contact", "contact steps", "median v m/s"],
+        [
+            "course",
+            "policy",
+            "laps median (min–max)",
+            "trials with contact",
+            "contact steps",
+            "median v m/s",
+        ],
         table,
     )
 
@@ -435,12 +490,25 @@ def _evolution(
     b: Budgets,
     seeds_used: list[int],
     advance: Callable[[int], None],
-) -> Comparison:
+) -> tuple[Comparison, int]:
+    """One formulation's runs of both algorithms, figures and table; the comparison and
+    the evaluation units spent."""
     registry = default_registry()
     problem, reference = registry.build(
-        name, ProblemOptions(steps=b.shuttle_steps, **options)  # type: ignore[arg-type]
+        name,
+        ProblemOptions(steps=b.shuttle_steps, **options),  # type: ignore[arg-type]
     )
-    per_row = max(1, getattr(problem, "scenarios", 0)) if isinstance(problem, ShuttleRunProblem) else 1
+    per_row = (
+        max(1, getattr(problem, "scenarios", 0)) if isinstance(problem, ShuttleRunProblem) else 1
+    )
+    doc.heading(name, level=3)
+    initial = shipped(SHIPPED[name]).params[: b.population // 2] if b.seed_shuttle_runs else None
+    if initial is not None:
+        doc.text(
+            f"*Quick only:* both algorithms' initial populations hold the first "
+            f"{len(initial)} policies of the shipped set `{SHIPPED[name]}` (the rest "
+            "uniform), so that a feasible front exists at this budget."
+        )
     ours, theirs = [], []
     for seed in range(b.shuttle_seeds):
         config = RunConfig(
@@ -452,9 +520,9 @@ def _evolution(
             steps=b.shuttle_steps,
             **options,  # type: ignore[arg-type]
         )
-        ours.append(run_nsga2ls(problem, config, reference, b.workers))
+        ours.append(run_nsga2ls(problem, config, reference, b.workers, initial))
         advance(ours[-1].evaluations)
-        theirs.append(run_nsga2(problem, config, reference, per_row))
+        theirs.append(run_nsga2(problem, config, reference, per_row, initial))
         advance(theirs[-1].evaluations)
         seeds_used.append(seed)
     columns = [0, 2] if len(problem.objectives) == 3 else [0, 1]
@@ -462,29 +530,52 @@ def _evolution(
     def front2(run: RunOutcome) -> FloatArray:
         return nondominated(run.front[:, columns]) if len(run.front) else np.zeros((0, 2))
 
-    doc.heading(name, level=3)
-    fig = plot_curves({"NSGA2-LS": ours, "NSGA-II": theirs}, f"{name}: hypervolume over evaluations")
+    fig = plot_curves(
+        {"NSGA2-LS": ours, "NSGA-II": theirs}, f"{name}: hypervolume over evaluations"
+    )
     doc.figure(fig, f"{name}_hypervolume", f"{name}: hypervolume over evaluations.")
     fig = plot_shares(ours, f"{name}: NSGA2-LS operator budget shares")
     doc.figure(fig, f"{name}_shares", f"{name}: operator shares over evaluations (median).")
     ours2 = [f for f in map(front2, ours) if len(f)]
     theirs2 = [f for f in map(front2, theirs) if len(f)]
     if ours2 and theirs2:
-        pct = [0.0, 50.0, 100.0]
+        # best (attained by one run), median, worst (attained by every run)
+        pct = sorted({100.0 / min(len(ours2), len(theirs2)), 50.0, 100.0})
         surfaces = {"NSGA2-LS": attainment(ours2, pct), "NSGA-II": attainment(theirs2, pct)}
         diff = attainment_difference(ours2, theirs2)
-        fig = plot_eaf(surfaces, _bounded(diff, np.vstack(ours2 + theirs2)), ("NSGA2-LS", "NSGA-II"), f"{name}: attainment (best, median, worst)")
-        doc.figure(fig, f"{name}_eaf", f"{name}: empirical attainment surfaces and their difference.")
+        fig = plot_eaf(
+            surfaces,
+            _bounded(diff, np.vstack(ours2 + theirs2)),
+            ("NSGA2-LS", "NSGA-II"),
+            f"{name}: attainment (best, median, worst)",
+        )
+        doc.figure(
+            fig, f"{name}_eaf", f"{name}: empirical attainment surfaces and their difference."
+        )
     else:
         doc.text("**No EAF:** a run found no feasible policy.")
     rows = []
     for algo, runs in (("NSGA2-LS", ours), ("NSGA-II", theirs)):
         m, i = median_iqr([r.hypervolume for r in runs])
-        rows.append([algo, str(len(runs)), f"{doc.number(m, '.6g')} ({doc.number(i, '.3g')})",
-                     doc.number(np.median([len(r.front) for r in runs]), ".0f"),
-                     doc.number(np.median([r.evaluations for r in runs]), ".0f")])
+        rows.append(
+            [
+                algo,
+                str(len(runs)),
+                f"{doc.number(m, '.6g')} ({doc.number(i, '.3g')})",
+                doc.number(np.median([len(r.front) for r in runs]), ".0f"),
+                doc.number(np.median([r.evaluations for r in runs]), ".0f"),
+            ]
+        )
     doc.table(["algorithm", "runs", "hypervolume median (IQR)", "front size", "evaluations"], rows)
-    return compare(f"{name}: hypervolume", [r.hypervolume for r in ours], [r.hypervolume for r in theirs])
+    spent = sum(r.evaluations for r in (*ours, *theirs))
+    return (
+        compare(
+            f"{name}: hypervolume",
+            [r.hypervolume for r in ours],
+            [r.hypervolume for r in theirs],
+        ),
+        spent,
+    )
 
 
 def _bounded(diff: FloatArray, points: FloatArray) -> FloatArray:

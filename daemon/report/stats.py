@@ -102,7 +102,7 @@ def bootstrap_ci(
         return value, value
     res = bootstrap(
         (x,),
-        lambda s: statistic(s),
+        statistic,
         n_resamples=RESAMPLES,
         confidence_level=CONFIDENCE,
         method="percentile",

@@ -11,8 +11,6 @@ and the text say whether it was.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from ...sim.world import load_world
@@ -34,7 +32,10 @@ def run_switching(
     doc.heading("Policy switching through the daemon (paper Fig. 9)")
     with metered("switching through the daemon", records) as meter:
         done = drive_phases(
-            shipped_set_path(), load_world("shuttle-run"), doc.out / "switching", budgets.switching_minutes
+            shipped_set_path(),
+            load_world("shuttle-run"),
+            doc.out / "switching",
+            budgets.switching_minutes,
         )
         meter.simulated_steps = int(done.sim_time / 0.02)
         meter.settings = {
@@ -51,7 +52,7 @@ def run_switching(
     traj = done.trajectory
     fig, ax = subplots(figsize=(9, 3.8))
     dt = float(np.median(np.diff(traj.t))) if len(traj.t) > 1 else 0.02
-    width = max(1, int(round(SMOOTHING_S / dt)))
+    width = max(1, round(SMOOTHING_S / dt))
     smooth = np.convolve(traj.v, np.ones(width) / width, mode="same")
     ax.plot(traj.t / 60, traj.v, color="0.8", lw=0.5, label="odometry")
     ax.plot(traj.t / 60, smooth, color="C0", label=f"moving average {SMOOTHING_S:g} s")
@@ -61,7 +62,9 @@ def run_switching(
     ax.set_ylim(0, 0.7)
     ax.set_xlabel("simulated minutes")
     ax.set_ylabel("v, m/s")
-    ax.set_title(f"A → C → B through the daemon over CAN, {done.speed_factor:.1f}× real time: {verdict}")
+    ax.set_title(
+        f"A → C → B through the daemon over CAN, {done.speed_factor:.1f}× real time: {verdict}"
+    )
     ax.legend(fontsize=8, loc="lower right")
     doc.figure(fig, "switching", "Speed profile of the continuous run with switches (Fig. 9).")
     total = done.end - done.starts[0]
@@ -95,8 +98,3 @@ def run_switching(
             f"{legs} legs in {total / 60:.1f} min, {contacts} contact steps; {verdict}",
         )
     ]
-
-
-def out_dir(doc: Document) -> Path:
-    """Where the run's logs and config go."""
-    return doc.out / "switching"

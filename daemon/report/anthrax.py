@@ -142,7 +142,7 @@ def run_anthrax(
             outcomes[nodes] = []
             for seed in range(budgets.anthrax_seeds):
                 config = _config(budgets, nodes, seed, budgets.anthrax_evaluations)
-                outcome = run_nsga2ls(problem, config, reference, budgets.workers)
+                outcome = run_nsga2ls(problem, config, reference, workers=0)
                 outcomes[nodes].append(outcome)
                 meter.evaluations += outcome.evaluations
                 meter.seeds.append(seed)
@@ -189,7 +189,7 @@ def _config(budgets: Budgets, nodes: int, seed: int, evaluations: int) -> RunCon
         seed=seed,
         evaluations=evaluations,
         population=budgets.population,
-        workers=budgets.workers,
+        workers=0,  # inline: a worker pool's overhead outweighs an FSC evaluation's cost
     )
 
 

@@ -59,7 +59,8 @@ class Budgets:
     transfer_steps: int
     """Steps per transfer trial."""
     workers: int
-    """Worker processes of the optimisation runs (results do not depend on it)."""
+    """Worker processes of the shuttle-run's NSGA2-LS runs (results do not depend on it;
+    anthrax runs inline, where a pool's overhead outweighs an evaluation's cost)."""
     seed_shuttle_runs: bool = False
     """Seed both algorithms' initial shuttle-run populations with the shipped set's
     policies (quick only: at its tiny budget random RNNs rarely reach a goal, and the

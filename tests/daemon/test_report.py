@@ -142,4 +142,3 @@ def test_budgets_state_their_totals():
     assert FULL.shuttle_seeds == 5
     assert FULL.anthrax_evaluations == 50_000
     assert FULL.shuttle_evaluations == 25_000
-

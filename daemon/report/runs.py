@@ -121,7 +121,7 @@ def _nondominated_rows(f: FloatArray) -> np.ndarray:
     return np.array(keep, dtype=np.int64)
 
 
-class _AsPymoo(PymooProblem):  # type: ignore[misc]
+class _AsPymoo(PymooProblem):  # type: ignore[misc, unused-ignore]
     """Our problem as a pymoo problem, minimisation form; each row gets its own seed."""
 
     def __init__(self, problem: Problem, seed: int) -> None:
@@ -144,7 +144,7 @@ class _AsPymoo(PymooProblem):  # type: ignore[misc]
             out["G"] = done.violations
 
 
-class ArchiveCallback(Callback):  # type: ignore[misc]
+class ArchiveCallback(Callback):  # type: ignore[misc, unused-ignore]
     """Keeps every solution pymoo evaluated: the initial population and each offspring."""
 
     def __init__(self) -> None:

@@ -26,7 +26,7 @@ from ...policies.arrays import FloatArray
 from ...policies.evolve.config import RunConfig
 from ...policies.evolve.fsc_problem import FSCProblem
 from ...policies.evolve.registry import ProblemOptions
-from ...policies.fsc import START_NODE, FSCEvaluator, probabilities, simulate
+from ...policies.fsc import START_NODE, FSCEvaluator, batch_probabilities, simulate
 from ...policies.fsc_deterministic import deterministic_values
 from ...policies.mrpomdp.model import MRPOMDP
 from ...policies.objectives import Objective
@@ -76,19 +76,27 @@ class Member:
 def action_shares(model: MRPOMDP, problem: FSCProblem, genome: FloatArray) -> FloatArray:
     """Share of each action over ``SHARE_DAYS`` days from b0, averaged exactly over the
     (node, state) chain (the Cesàro mean, robust to periodic chains)."""
-    psi, eta = probabilities(problem.spec, genome)
-    n_nodes, n_s = psi.shape[0], model.n_states
-    # joint[n, s, n', s'] = sum_a psi[n,a] T[a,s,s'] sum_z O[a,s',z] eta[n,z,n']
-    joint = np.einsum("na,ast,atz,nzm->nsmt", psi, model.transitions, model.observation_probs, eta)
-    chain = joint.reshape(n_nodes * n_s, n_nodes * n_s)
-    dist = np.zeros(n_nodes * n_s)
-    dist[START_NODE * n_s : START_NODE * n_s + n_s] = model.start
+    shares: FloatArray = batch_action_shares(model, problem, np.asarray(genome)[None])[0]
+    return shares
+
+
+def batch_action_shares(model: MRPOMDP, problem: FSCProblem, genomes: FloatArray) -> FloatArray:
+    """:func:`action_shares` of (B, n) genomes at once: (B, A)."""
+    psi, eta = batch_probabilities(problem.spec, genomes)
+    b, n_nodes, n_s = psi.shape[0], psi.shape[1], model.n_states
+    # joint[b, n, s, n', s'] = sum_a psi[n,a] T[a,s,s'] sum_z O[a,s',z] eta[n,z,n']
+    joint = np.einsum(
+        "bna,ast,atz,bnzm->bnsmt", psi, model.transitions, model.observation_probs, eta
+    )
+    chain = joint.reshape(b, n_nodes * n_s, n_nodes * n_s)
+    dist = np.zeros((b, n_nodes * n_s))
+    dist[:, START_NODE * n_s : START_NODE * n_s + n_s] = model.start
     mean = np.zeros_like(dist)
     for _ in range(SHARE_DAYS):
         mean += dist
-        dist = dist @ chain
-    node_weight = (mean / SHARE_DAYS).reshape(n_nodes, n_s).sum(axis=1)
-    shares: FloatArray = node_weight @ psi
+        dist = np.einsum("bi,bij->bj", dist, chain)
+    node_weight = (mean / SHARE_DAYS).reshape(b, n_nodes, n_s).sum(axis=2)
+    shares: FloatArray = np.einsum("bn,bna->ba", node_weight, psi)
     return shares
 
 
@@ -205,13 +213,23 @@ def _merge(
     ]
     f_all = np.array([f for _, _, f in pool])
     front = nondominated(f_all)
-    members, seen = [], set()
+    on_front = {tuple(row) for row in front}
+    kept: list[tuple[int, FloatArray, FloatArray]] = []
+    seen: set[tuple[float, ...]] = set()
     for nodes, x, f in pool:
-        key = tuple(np.round(f, 9))
-        if key in seen or not np.any(np.all(np.isclose(front, f, rtol=0, atol=1e-12), axis=1)):
+        key = tuple(f)
+        if key in seen or key not in on_front:
             continue
         seen.add(key)
-        members.append(Member(nodes, x, f, action_shares(model, problems[nodes], x)))
+        kept.append((nodes, x, f))
+    members = []
+    for nodes, problem in problems.items():
+        rows = [(x, f) for n, x, f in kept if n == nodes]
+        if not rows:
+            continue
+        genomes = np.array([x for x, _ in rows])
+        shares = batch_action_shares(model, problem, genomes)
+        members += [Member(nodes, x, f, s) for (x, f), s in zip(rows, shares, strict=True)]
     return sorted(members, key=lambda m: float(m.values[0]))
 
 

@@ -14,7 +14,9 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import moocore
 import numpy as np
+import numpy.typing as npt
 from pymoo.algorithms.moo.nsga2 import NSGA2
 from pymoo.core.callback import Callback
 from pymoo.core.problem import Problem as PymooProblem
@@ -108,17 +110,14 @@ def run_nsga2ls(
     )
 
 
-def _nondominated_rows(f: FloatArray) -> np.ndarray:
-    """Indices of the non-dominated rows of ``f`` (first of duplicates)."""
+def _nondominated_rows(f: FloatArray) -> npt.NDArray[np.intp]:
+    """Indices of the non-dominated rows of ``f`` (the first of equal rows)."""
     if len(f) == 0:
-        return np.zeros(0, dtype=np.int64)
-    keep: list[int] = []
-    for i in range(len(f)):
-        dominated = np.any(np.all(f <= f[i], axis=1) & np.any(f < f[i], axis=1))
-        duplicate = any(np.array_equal(f[j], f[i]) for j in keep)
-        if not dominated and not duplicate:
-            keep.append(i)
-    return np.array(keep, dtype=np.int64)
+        return np.zeros(0, dtype=np.intp)
+    _, first = np.unique(f, axis=0, return_index=True)
+    first = np.sort(first)
+    keep: npt.NDArray[np.intp] = first[moocore.is_nondominated(f[first])]
+    return keep
 
 
 class _AsPymoo(PymooProblem):  # type: ignore[misc, unused-ignore]

@@ -81,6 +81,10 @@ FORMULATIONS: dict[str, dict[str, object]] = {
     "shuttle-run": {"contacts_as_constraint": True},
     "shuttle-run-deployable": {},
 }
+#: NSGA2-LS's greedy local search is held at this share of the budget on the shuttle-run,
+#: as for the shipped deployable set (adapted shares gave it 95 % and a one-point archive
+#: after 25,000 evaluations, bench/bench_aos.py).
+LOCAL_SEARCH_SHARE = 0.1
 SHIPPED = {"shuttle-run": "shuttle-run-paper.json", "shuttle-run-deployable": "shuttle-run.json"}
 
 
@@ -212,7 +216,9 @@ def run_shuttle(
             f"{budgets.shuttle_steps or 20_000}-step trials, population {budgets.population}; "
             "the same SBX/PM parameters and reference point for both; NSGA-II's front is "
             "its archive of everything it evaluated. The paper formulation runs with "
-            "contacts as a constraint (as its shipped set was evolved)."
+            "contacts as a constraint (as its shipped set was evolved); NSGA2-LS's greedy "
+            f"local search is held at {LOCAL_SEARCH_SHARE:.0%} of the budget (as for the "
+            "shipped deployable set)."
         )
         for name, options in FORMULATIONS.items():
             comparison, spent = _evolution(doc, name, options, budgets, meter.seeds, advance)
@@ -518,6 +524,8 @@ def _evolution(
             population=b.population,
             workers=b.workers,
             steps=b.shuttle_steps,
+            local_search="greedy",
+            local_search_share=LOCAL_SEARCH_SHARE,
             **options,  # type: ignore[arg-type]
         )
         ours.append(run_nsga2ls(problem, config, reference, b.workers, initial))

@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from pymoo.algorithms.moo.nsga2 import NSGA2
-from pymoo.core.problem import Problem as PymooProblem
 from pymoo.optimize import minimize
 
+from paretochair.daemon.report.runs import AsPymooProblem
 from paretochair.policies.evolve.archive import hypervolume
 from paretochair.policies.evolve.config import RunConfig
 from paretochair.policies.evolve.engine import NSGA2LS
@@ -53,26 +53,6 @@ FloatArray = npt.NDArray[np.float64]
 
 #: A piece counts as covered by a point this close (share of the front's range).
 COVER = 0.02
-
-
-class _AsPymoo(PymooProblem):
-    """One of our benchmark problems as a pymoo problem (same code, same numbers)."""
-
-    def __init__(self, problem: Any) -> None:
-        self.inner = problem
-        super().__init__(
-            n_var=problem.lower.shape[0],
-            n_obj=len(problem.objectives),
-            n_ieq_constr=len(problem.constraints),
-            xl=problem.lower,
-            xu=problem.upper,
-        )
-
-    def _evaluate(self, x: FloatArray, out: dict[str, Any], *args: Any, **kwargs: Any) -> None:
-        done = self.inner.evaluate(np.asarray(x, dtype=np.float64), np.zeros(len(x), np.uint64))
-        out["F"] = done.values
-        if self.n_ieq_constr:
-            out["G"] = done.violations
 
 
 class _Population:
@@ -109,7 +89,10 @@ def run_problem(problem: Any, evaluations: int, seeds: Sequence[int]) -> list[tu
             t0 = time.monotonic()
             if variant == "NSGA-II":
                 done = minimize(
-                    _AsPymoo(problem), NSGA2(pop_size=100), ("n_eval", evaluations), seed=seed
+                    AsPymooProblem(problem, seed),
+                    NSGA2(pop_size=100),
+                    ("n_eval", evaluations),
+                    seed=seed,
                 )
                 f = np.asarray(done.pop.get("F"))
                 cv = np.asarray(done.pop.get("CV"), dtype=np.float64).reshape(-1)

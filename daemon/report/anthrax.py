@@ -167,7 +167,7 @@ def run_anthrax(
         _front_section(doc, model, members, budgets)
     with metered("anthrax seven policies", records) as meter:
         rows = _seven_policies(doc, model, problems, members, budgets)
-        meter.simulated_steps = 7 * budgets.fig4_days * budgets.fig4_repetitions * 2
+        meter.simulated_steps = 7 * budgets.fig4_days * budgets.fig4_repetitions
         meter.seeds.append(SIM_SEED)
         meter.settings = {
             "days": str(budgets.fig4_days),

@@ -120,8 +120,10 @@ def _nondominated_rows(f: FloatArray) -> npt.NDArray[np.intp]:
     return keep
 
 
-class _AsPymoo(PymooProblem):  # type: ignore[misc, unused-ignore]
-    """Our problem as a pymoo problem, minimisation form; each row gets its own seed."""
+class AsPymooProblem(PymooProblem):  # type: ignore[misc, unused-ignore]
+    """One of our problems as a pymoo problem (the same code, the same numbers), in
+    minimisation form; each evaluated row gets its own seed from a generator seeded
+    with ``seed``."""
 
     def __init__(self, problem: Problem, seed: int) -> None:
         self.inner = problem
@@ -201,7 +203,7 @@ def run_nsga2(
     archive = ArchiveCallback()
     budget = max(config.population, int(config.evaluations or 0) // evaluations_per_row)
     minimize(
-        _AsPymoo(problem, int(config.seed or 0)),
+        AsPymooProblem(problem, int(config.seed or 0)),
         algorithm,
         ("n_eval", budget),
         seed=int(config.seed or 0),

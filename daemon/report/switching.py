@@ -42,6 +42,7 @@ def run_switching(
             "minutes per phase": f"{budgets.switching_minutes:g}",
             "speed": "max (as fast as daemon and simulator go)",
             "speed factor": f"{done.speed_factor:.1f}",
+            "seed": "none: the noise-free course is deterministic",
         }
     valid = done.timeouts == 0 and done.deadline_misses == 0
     verdict = (

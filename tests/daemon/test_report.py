@@ -8,7 +8,7 @@ import pytest
 
 from paretochair.daemon.report.anthrax import action_shares, with_outbreak_count
 from paretochair.daemon.report.budget import FULL, QUICK
-from paretochair.daemon.report.runs import run_nsga2
+from paretochair.daemon.report.runs import ArchiveCallback, AsPymooProblem, run_nsga2
 from paretochair.daemon.report.shuttle import MOVE_MAX, perturbed_course
 from paretochair.daemon.report.stats import (
     a12,
@@ -142,3 +142,15 @@ def test_budgets_state_their_totals():
     assert FULL.shuttle_seeds == 5
     assert FULL.anthrax_evaluations == 50_000
     assert FULL.shuttle_evaluations == 25_000
+
+
+def test_archive_callback_sees_every_evaluation_once():
+    from pymoo.algorithms.moo.nsga2 import NSGA2  # noqa: PLC0415
+    from pymoo.optimize import minimize  # noqa: PLC0415
+
+    archive = ArchiveCallback()
+    done = minimize(
+        AsPymooProblem(ZDT1(), 1), NSGA2(pop_size=20), ("n_eval", 400), seed=1, callback=archive
+    )
+    assert sum(len(f) for f in archive.f) == done.algorithm.evaluator.n_eval == 400
+    assert archive.evaluations == list(range(20, 401, 20))

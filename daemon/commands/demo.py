@@ -210,8 +210,6 @@ def run(args: argparse.Namespace) -> int:
     set_path = Path(args.set) if args.set else shipped_set_path()
     set_file = load_set_file(set_path)  # refuse a broken set here, naming the file
     pset = set_file.pset
-    if not (math.isfinite(args.minutes) and args.minutes > 0):
-        raise DaemonError(f"--minutes must be > 0, got {args.minutes}")
     world = load_world(args.world)
     out = Path(args.out)
     done = drive_phases(set_path, world, out, args.minutes)

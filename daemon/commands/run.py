@@ -6,12 +6,18 @@
                     [--manual-only] [--duration S]
     paretochair run --config FILE --sim WORLD [--sim-speed real-time|max|F] [--sim-log FILE]
                     [--joystick USER] [--enable-button] [--no-reset] [--duration S] ...
+    paretochair run --config FILE --sim-clock [--duration S] ...
 
 Without ``--sim`` the daemon opens the bus the config names (socketcan ``can0`` on the
 chair) and ticks on the monotonic clock; simulated-time frames are ignored. With
 ``--sim WORLD`` the simulated chair (the HIL node) runs in the same process on a python-can
 ``virtual`` channel and the daemon ticks on its clock frames: the embedded default that
 needs no hardware (``--sim-log`` writes every frame on that channel to a python-can log).
+With ``--sim-clock`` the daemon opens the config's bus but ticks on the ``SimClock`` frames
+of an external simulator on it (``paretochair sim run`` in another process, as in the
+real-SocketCAN tier) instead of the monotonic clock: for simulation only, so it is refused
+with ``--sim`` and on any bus but a ``vcan*`` SocketCAN interface or python-can's
+``virtual`` one (on the chair, whoever sends clock frames would own the daemon's time).
 The simulated person holds the e-stop reset key once at start (so the latch, which
 starts set, clears) unless ``--no-reset``; SIGUSR1 holds it again, SIGUSR2 presses /
 releases the e-stop.
@@ -50,6 +56,7 @@ from ...sim.joystick import USERS, make_user
 from ...sim.world import World, builtin_worlds, load_world
 from ..config import LoadedConfig, load_config
 from ..errors import DaemonError
+from ..loop import TickReport
 from ..notify import Notifier
 from ..service import Daemon
 from ..simulation import InProcessChair
@@ -80,7 +87,13 @@ def register(sub: SubParsers) -> None:
         "--manual-only", action="store_true", help="ignore the Pareto set (the fallback unit)"
     )
     p.add_argument(
-        "--duration", type=float, default=None, help="stop after S seconds (simulated with --sim)"
+        "--duration", type=float, default=None, help="stop after S seconds (simulated with --sim or --sim-clock)"
+    )
+    p.add_argument(
+        "--sim-clock",
+        action="store_true",
+        help="simulation only: tick on the SimClock frames of an external simulator on the "
+        "config's bus (a vcan* or virtual bus only); --duration is then simulated seconds",
     )
     p.add_argument(
         "--sim",
@@ -145,6 +158,8 @@ def _run(args: argparse.Namespace) -> int:
         raise DaemonError(f"--duration must be > 0 s, got {args.duration}")
     load = config_loader(args.config, args.chair_id, args.zenoh_listen)
     loaded = load()
+    if args.sim_clock:
+        check_sim_clock_bus(loaded, args.sim is not None)
     # From before the daemon exists until it is closed: a signal is never lost, and a
     # second SIGTERM while the daemon closes never kills it on the default action.
     with SignalThread() as signals:
@@ -152,19 +167,58 @@ def _run(args: argparse.Namespace) -> int:
             return _run_simulated(args, loaded, load, signals)
         with Daemon(
             loaded,
+            simulation=args.sim_clock,
             manual_only=args.manual_only,
             remote=True,
             notifier=Notifier(),
             reload_config=load,
         ) as daemon:
             signals.handle(_daemon_handlers(daemon))
-            timer = _stop_after(args.duration, lambda: daemon.request_stop("duration over"))
+            stop = lambda: daemon.request_stop("duration over")  # noqa: E731
+            timer = None
+            if args.sim_clock:
+                _stop_at_sim_time(daemon, args.duration, stop)
+            else:
+                timer = _stop_after(args.duration, stop)
             try:
                 daemon.run()
             finally:
                 if timer is not None:
                     timer.cancel()
     return 0
+
+
+def check_sim_clock_bus(loaded: LoadedConfig, with_sim: bool) -> None:
+    """Refuse ``--sim-clock`` where it could be a chair's bus, or together with ``--sim``.
+
+    Raises:
+        DaemonError: naming the option and the bus.
+    """
+    if with_sim:
+        raise DaemonError("--sim-clock and --sim exclude each other (--sim ticks on its own clock)")
+    bus = loaded.config.bus
+    if bus.interface == "virtual" or (
+        bus.interface == "socketcan" and bus.channel.startswith("vcan")
+    ):
+        return
+    raise DaemonError(
+        f"--sim-clock is for simulation only: bus {bus.interface} {bus.channel!r} is neither "
+        "a vcan* SocketCAN interface nor python-can's virtual bus"
+    )
+
+
+def _stop_at_sim_time(daemon: Daemon, duration: float | None, stop: Callable[[], None]) -> None:
+    """With ``--sim-clock``: stop once the simulated clock reaches ``duration``."""
+    if duration is None:
+        return
+    fired = [False]
+
+    def on_report(report: TickReport) -> None:
+        if not fired[0] and daemon.ticker.clock() >= duration:
+            fired[0] = True
+            stop()
+
+    daemon.loop.observe(on_report)
 
 
 def config_loader(

@@ -8,7 +8,8 @@ its own, e.g. ``run``, the same way):
 - ``paretochair sim render --world W [--trajectory T.csv] -o OUT.png [--speed SPEED.png]``
   draws the course, and a trajectory coloured by speed; optionally speed over time.
 - ``paretochair sim run --world W --interface I --channel C [--speed real-time|F|max]
-  [--duration S | --steps N] [--fault SPEC ...] [--trajectory OUT.csv] [--log F.blf]``
+  [--duration S | --steps N] [--fault SPEC ...] [--auth-key KEY ...] [--trajectory OUT.csv]
+  [--log F.blf]``
   puts the simulated chair on a CAN bus (:mod:`paretochair.sim.hil`) until the duration
   is over or SIGINT / SIGTERM; SIGUSR1 holds the e-stop reset key, SIGUSR2 toggles the
   e-stop. Prints a summary at exit.
@@ -28,6 +29,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from types import FrameType
 from typing import TypeAlias
 
@@ -35,6 +37,7 @@ import numpy as np
 
 from ...drivers.bus import DEFAULT_BITRATE, BusConfig
 from ...drivers.codec import Codec
+from ...drivers.secoc import AuthConfig
 from ...sim.drive import JoystickDriver, drive
 from ...sim.faults import FAULT_KINDS, GRAMMAR, Fault, FaultSpecError, parse_fault
 from ...sim.hil import HilConfig, HilError, HilNode, fault_targets, parse_speed
@@ -186,6 +189,14 @@ def register_run(group: SubParsers) -> None:
     p.add_argument(
         "--battery", type=float, default=BatteryModel.initial, help="initial charge, percent"
     )
+    p.add_argument(
+        "--auth-key",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="a key file of the authenticated profile (paretochair can keygen): the node "
+        "signs and verifies that group; repeatable (trip counter ephemeral: simulation only)",
+    )
     p.add_argument("--trajectory", default=None, help="write the trajectory to this CSV file")
     p.add_argument("--log", default=None, help="log every frame to this .blf or .asc file")
     p.set_defaults(handler=run_node)
@@ -241,6 +252,7 @@ def run_node(args: argparse.Namespace) -> int:
         charging=args.charging,
         enable_button=args.enable_button,
         faults=tuple(args.fault),
+        auth=AuthConfig(key_files=tuple(Path(k) for k in args.auth_key)) if args.auth_key else None,
     )
     bus = BusConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
     if not logging.getLogger().handlers:

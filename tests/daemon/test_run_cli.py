@@ -5,9 +5,14 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import threading
 import time
 
+from paretochair.daemon.audit import read_audit
 from paretochair.daemon.cli import main
+from paretochair.drivers.bus import BusConfig
+from paretochair.sim.hil import HilConfig, HilNode
+from paretochair.sim.world import load_world
 
 from .rig import write_config
 
@@ -73,3 +78,46 @@ def test_the_daemon_without_sim_loads_no_jit_and_stops_on_sigterm(tmp_path):
         proc.kill()
     assert proc.returncode == 0, err
     assert out.split() == ["False", "False", "0"]
+
+
+def _sim_clock_config(tmp_path, bus):
+    return write_config(tmp_path, bus=bus)
+
+
+def test_sim_clock_is_refused_on_a_bus_that_could_be_a_chairs(tmp_path, capsys):
+    config = _sim_clock_config(tmp_path, {"interface": "socketcan", "channel": "can0"})
+    assert main(["run", "--config", str(config), "--sim-clock"]) == 1
+    err = capsys.readouterr().err
+    assert "--sim-clock is for simulation only: bus socketcan 'can0'" in err
+    config = _sim_clock_config(tmp_path, {"interface": "virtual", "channel": "x"})
+    assert main(["run", "--config", str(config), "--sim-clock", "--sim", "shuttle-run"]) == 1
+    assert "--sim-clock and --sim exclude each other" in capsys.readouterr().err
+
+
+def test_sim_clock_ticks_on_an_external_simulators_clock_frames(tmp_path):
+    # the simulated chair as another node on the bus (a thread here: virtual is in-process)
+    channel = f"sim-clock-{time.monotonic_ns()}-bus"
+    config = _sim_clock_config(tmp_path, {"interface": "virtual", "channel": channel})
+    node = HilNode(load_world("shuttle-run"), BusConfig(interface="virtual", channel=channel),
+                   HilConfig(speed=1.0))  # fmt: skip
+    stop = threading.Event()
+    ended: list[float] = []
+    thread = threading.Thread(target=lambda: node.run(duration=20.0, stop=stop))
+    try:
+        thread.start()
+        code = main(["run", "--config", str(config), "--sim-clock", "--duration", "2"])
+        ended.append(node.summary().steps * node.dt)
+    finally:
+        stop.set()
+        thread.join(30)
+        node.close()
+    assert code == 0
+    summary = node.summary()
+    # it stopped on simulated time (2 s and its hold ramp), long before the node's 20 s
+    assert 2.0 <= ended[0] < 15.0
+    # and it commanded the node at the command rate of the simulated clock: 50 per s
+    assert summary.commands_received >= 50
+    stops = [r for r in read_audit(tmp_path / "state" / "audit.jsonl").records
+             if r.event == "shutdown"]  # fmt: skip
+    assert [r.fields["reason"] for r in stops] == ["duration over"]
+    assert 2.0 <= stops[0].t < 2.1  # the daemon's audit clock is the simulated one

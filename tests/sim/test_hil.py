@@ -33,6 +33,7 @@ from paretochair.drivers.messages import (
     VelocityCommand,
 )
 from paretochair.drivers.protocol import protocol_from_string
+from paretochair.drivers.secoc import new_key_file, write_key_file
 from paretochair.drivers.writer import FrameEncoder
 from paretochair.sim.errors import SimError
 from paretochair.sim.hil import HilConfig, HilError, HilNode, parse_speed
@@ -306,3 +307,28 @@ def test_clock_and_command_ages_are_simulated_time(hil):
     assert h.node.summary().motor.timeouts == 1  # the motor controller saw it go stale
     clocks = [value_of(m).time for _, m in named(h.frames(), "SimClock")]
     assert clocks == pytest.approx([(k + 1) * DT for k in range(40)])
+
+
+def test_cli_run_signs_with_the_auth_key_files_and_names_a_bad_one(tmp_path, capsys):
+    keys = [tmp_path / f"{g}.json" for g in ("estop_state", "estop_reset", "command")]
+    for group, path in zip(("estop_state", "estop_reset", "command"), keys, strict=True):
+        write_key_file(path, new_key_file(group))
+    args = ["sim", "run", "--world", "shuttle-run", "--interface", "virtual",
+            "--channel", channel(), "--speed", "max", "--steps", "100"]  # fmt: skip
+    frames = tmp_path / "frames.log"
+    signed = [*args, "--log", str(frames)]
+    for key in keys:
+        signed += ["--auth-key", str(key)]
+    assert main(signed) == 0
+    capsys.readouterr()
+    codec = Codec()
+    plain = codec.protocol.message("EStopState")
+    signed_spec = codec.authenticated_spec("EStopState")
+    assert signed_spec is not None
+    decoded, _ = decode_log(frames)
+    ids = {d.frame.arbitration_id for d in decoded}
+    # the e-stop node sends the authenticated variant only
+    assert signed_spec.frame_id in ids
+    assert plain.frame_id not in ids
+    assert main([*args, "--auth-key", str(tmp_path / "missing.json")]) == 1
+    assert "missing.json: cannot read the key file" in capsys.readouterr().err

@@ -560,6 +560,11 @@ class HilNode:
         return self.chair.velocity
 
     @property
+    def time(self) -> float:
+        """The simulated time of the next step, s (the last SimClock frame sent)."""
+        return self._time
+
+    @property
     def estop_pressed(self) -> bool:
         """The e-stop is pressed (API / config) or an e-stop fault is active."""
         return self._estop or self._faults.estop() is not None

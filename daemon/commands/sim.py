@@ -12,7 +12,10 @@ its own, e.g. ``run``, the same way):
   [--log F.blf]``
   puts the simulated chair on a CAN bus (:mod:`paretochair.sim.hil`) until the duration
   is over or SIGINT / SIGTERM; SIGUSR1 holds the e-stop reset key, SIGUSR2 toggles the
-  e-stop. Prints a summary at exit.
+  e-stop. Prints a summary at exit. ``--control-stdin`` takes one action per line on
+  stdin (:data:`CONTROL_ACTIONS`: the person at the chair and the faults, for a test
+  driving the simulator from another process) and answers each with ``ok ...`` or
+  ``error ...`` on stdout.
 - ``paretochair sim warm`` compiles (and caches) the fast kernel once, so that the first
   evolution or benchmark does not wait for numba.
 """
@@ -31,7 +34,7 @@ import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
-from typing import TypeAlias
+from typing import TextIO, TypeAlias
 
 import numpy as np
 
@@ -197,9 +200,71 @@ def register_run(group: SubParsers) -> None:
         help="a key file of the authenticated profile (paretochair can keygen): the node "
         "signs and verifies that group; repeatable (trip counter ephemeral: simulation only)",
     )
+    p.add_argument(
+        "--control-stdin",
+        action="store_true",
+        help="read actions from stdin, one a line: " + "; ".join(CONTROL_ACTIONS.values()),
+    )
     p.add_argument("--trajectory", default=None, help="write the trajectory to this CSV file")
     p.add_argument("--log", default=None, help="log every frame to this .blf or .asc file")
     p.set_defaults(handler=run_node)
+
+
+#: The actions of ``sim run --control-stdin``, by their first word, and their syntax.
+CONTROL_ACTIONS = {
+    "reset": "reset [S]: hold the e-stop reset key S s (default 0.3)",
+    "profile": "profile [S]: press the joystick's profile button S s (default 0.3)",
+    "estop": "estop press|release",
+    "enable": "enable on|off: the joystick's enable button",
+    "fault": "fault SPEC: inject a fault (its times are simulated s; a past start is now)",
+    "end-faults": "end-faults [KIND]: end the active faults (of KIND)",
+    "time": "time: print the simulated time",
+}
+
+
+def control(node: HilNode, line: str) -> str:
+    """Carry out one ``--control-stdin`` action on ``node``; its answer line.
+
+    Never raises for a bad line: the answer is ``error ...`` naming what is wrong.
+    """
+    words = line.split()
+    if not words:
+        return "error: empty line"
+    verb, rest = words[0], words[1:]
+    try:
+        if verb in ("reset", "profile") and len(rest) <= 1:
+            seconds = float(rest[0]) if rest else 0.3
+            (node.hold_estop_reset if verb == "reset" else node.press_profile)(seconds)
+        elif verb == "estop" and rest in (["press"], ["release"]):
+            (node.press_estop if rest[0] == "press" else node.release_estop)()
+        elif verb == "enable" and rest in (["on"], ["off"]):
+            node.set_enable_button(rest[0] == "on")
+        elif verb == "fault" and len(rest) == 1:
+            return f"ok fault {node.inject(parse_fault(rest[0])).describe()}"
+        elif verb == "end-faults" and len(rest) <= 1:
+            node.end_faults(rest[0] if rest else None)
+        elif verb == "time" and not rest:
+            return f"ok time {node.time:.3f}"
+        else:
+            known = "; ".join(CONTROL_ACTIONS.values())
+            return f"error: {line.strip()!r} is not an action ({known})"
+    except (ValueError, HilError, FaultSpecError) as err:
+        return f"error: {line.strip()!r}: {err}"
+    return f"ok {line.strip()}"
+
+
+def _control_from(node: HilNode, lines: TextIO, stop: threading.Event) -> threading.Thread:
+    """A thread answering the actions on ``lines`` until they end or ``stop`` is set."""
+
+    def serve() -> None:
+        for line in lines:
+            if stop.is_set():
+                return
+            print(control(node, line), flush=True)
+
+    thread = threading.Thread(target=serve, name="sim-control", daemon=True)
+    thread.start()
+    return thread
 
 
 @contextlib.contextmanager
@@ -266,6 +331,9 @@ def run_node(args: argparse.Namespace) -> int:
             f"{node.dt * 1e3:g} ms, {pace}",
             flush=True,
         )
+        if args.control_stdin:
+            # a daemon thread: a stdin that never ends must not keep the process alive
+            _control_from(node, sys.stdin, stop)
         with _signals(node, stop, why):
             node.run(steps=args.steps, duration=args.duration, stop=stop)
         summary = node.summary(stopped_by=why[0] if why else None)

@@ -9,6 +9,10 @@ import sys
 import numpy as np
 
 from paretochair.daemon.cli import build_parser, main
+from paretochair.daemon.commands.sim import control
+from paretochair.drivers.bus import BusConfig
+from paretochair.sim.hil import HilNode
+from paretochair.sim.world import load_world
 from paretochair.sim.trajectory import load_trajectory
 
 
@@ -94,3 +98,41 @@ def test_the_command_line_loads_numba_only_when_a_command_needs_it():
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
     assert done.stdout.strip() == "False"
+
+
+def test_control_actions_act_on_the_node_and_bad_lines_are_answered_not_raised():
+    node = HilNode(load_world("shuttle-run"),
+                   BusConfig(interface="virtual", channel=f"ctl-{os.getpid()}-bus"))  # fmt: skip
+    try:
+        assert control(node, "estop press") == "ok estop press"
+        assert control(node, "fault drop@0:1,target=Ranges").startswith("ok fault drop@0:1")
+        node.run(steps=3)
+        assert node.estop_pressed
+        assert control(node, "time") == "ok time 0.030"
+        assert [f.fault.KIND for f in node.summary().faults] == ["drop"]
+        assert control(node, "estop release") == "ok estop release"
+        node.run(steps=1)
+        assert not node.estop_pressed
+        for bad, says in [
+            ("", "empty line"),
+            ("fly away", "is not an action"),
+            ("reset soon", "could not convert"),
+            ("reset -1", "seconds must be > 0"),
+            ("fault drop@x", "drop@x"),
+        ]:
+            answer = control(node, bad)
+            assert answer.startswith("error") and says in answer, answer
+    finally:
+        node.close()
+
+
+def test_sim_run_takes_its_actions_from_stdin():
+    proc = subprocess.run(
+        [sys.executable, "-m", "paretochair.daemon", "sim", "run", "--world", "shuttle-run",
+         "--interface", "virtual", "--channel", "stdin-ctl-bus", "--duration", "1.5",
+         "--control-stdin"],
+        input="estop press\nnonsense\n", capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "ok estop press\n" in proc.stdout
+    assert "error: 'nonsense' is not an action" in proc.stdout

@@ -617,6 +617,17 @@ class HilNode:
         self._events.put(lambda: self._faults.add(checked, self._time))
         return checked
 
+    def summary_between_steps(self, timeout: float) -> HilSummary | None:
+        """The summary taken by the stepping thread between two steps (None: no step came
+        within ``timeout`` wall s): every frame it counts went out before the SimClock
+        frame of :attr:`HilSummary.steps` · ``dt``, none after it."""
+        taken: queue.Queue[HilSummary] = queue.Queue(maxsize=1)
+        self._events.put(lambda: taken.put(self.summary()))
+        try:
+            return taken.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
     def end_faults(self, kind: str | None = None) -> None:
         """End the active faults (of ``kind``) at the next step."""
 

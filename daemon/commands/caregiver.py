@@ -113,6 +113,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     watch.add_argument("--count", type=int, metavar="N", help="stop after N statuses")
     watch.set_defaults(handler=run_watch)
 
+    script = action(
+        "script",
+        "one session, many requests: read `set OBJ=W ...`, `mode M` or `status` lines on "
+        "stdin; answer each with one line `ok ...` (status: its JSON) or `error CODE ...`",
+    )
+    script.set_defaults(handler=run_script)
+
     policies = action("policies", "print the chair's Pareto front as a table")
     policies.add_argument(
         "--target", nargs="+", metavar="OBJ=W", help="also ask which policy it would pick"
@@ -213,6 +220,34 @@ def run_watch(args: argparse.Namespace) -> int:
             print(status.model_dump_json() if args.json else format_status_line(status), flush=True)
             if args.count is not None and n >= args.count:
                 break
+        return EXIT_OK
+
+    return _with_client(args, act)
+
+
+def script_line(client: CaregiverClient, line: str, timeout: float) -> str:
+    """Carry out one ``caregiver script`` line; its answer (never raises a client error)."""
+    words = line.split()
+    try:
+        if words[:1] == ["set"] and len(words) > 1:
+            done = client.set_preference(parse_assignments(words[1:]), timeout=timeout)
+            return f"ok {done.message}"
+        if words[:1] == ["mode"] and len(words) == 2:
+            return f"ok {client.set_mode(words[1], timeout=timeout).message}"
+        if words == ["status"]:
+            return f"ok {client.status(timeout).model_dump_json()}"
+    except CaregiverError as err:
+        return f"error {err.exit_code} {err}"
+    return f"error {EXIT_USAGE} {line.strip()!r}: not `set OBJ=W ...`, `mode M` or `status`"
+
+
+def run_script(args: argparse.Namespace) -> int:
+    """``caregiver script``: one Zenoh session for every line of stdin, until it ends."""
+
+    def act(client: CaregiverClient) -> int:
+        print("ok ready", flush=True)
+        for line in sys.stdin:
+            print(script_line(client, line, args.timeout), flush=True)
         return EXIT_OK
 
     return _with_client(args, act)

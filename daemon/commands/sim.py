@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import json
 import logging
 import math
 import os
@@ -218,7 +219,8 @@ CONTROL_ACTIONS = {
     "enable": "enable on|off: the joystick's enable button",
     "fault": "fault SPEC: inject a fault (its times are simulated s; a past start is now)",
     "end-faults": "end-faults [KIND]: end the active faults (of KIND)",
-    "time": "time: print the simulated time",
+    "status": "status: one JSON line of the run so far (simulated time, laps, contacts, "
+    "commands received / rejected, frames sent, motor time-outs), taken between two steps",
 }
 
 
@@ -243,14 +245,39 @@ def control(node: HilNode, line: str) -> str:
             return f"ok fault {node.inject(parse_fault(rest[0])).describe()}"
         elif verb == "end-faults" and len(rest) <= 1:
             node.end_faults(rest[0] if rest else None)
-        elif verb == "time" and not rest:
-            return f"ok time {node.time:.3f}"
+        elif verb == "status" and not rest:
+            return _status_line(node)
         else:
             known = "; ".join(CONTROL_ACTIONS.values())
             return f"error: {line.strip()!r} is not an action ({known})"
     except (ValueError, HilError, FaultSpecError) as err:
         return f"error: {line.strip()!r}: {err}"
     return f"ok {line.strip()}"
+
+
+#: Wall seconds ``status`` waits for the stepping thread.
+STATUS_WAIT = 30.0
+
+
+def _status_line(node: HilNode) -> str:
+    summary = node.summary_between_steps(STATUS_WAIT)
+    if summary is None:
+        return f"error: 'status': no simulation step within {STATUS_WAIT:g} s"
+    motor = summary.motor
+    doc = {
+        "time": round(summary.steps * summary.dt, 6),
+        "laps": summary.laps,
+        "contact_steps": summary.contact_steps,
+        "commands_received": summary.commands_received,
+        "commands_rejected": {str(k): n for k, n in summary.commands_rejected.items()},
+        "other_rejected": summary.other_rejected,
+        "frames_sent": dict(summary.frames_sent),
+        "send_failures": {str(k): n for k, n in summary.send_failures.items()},
+        "motor_state": str(motor.state),
+        "motor_timeouts": motor.timeouts,
+        "faults": len(summary.faults),
+    }
+    return f"ok status {json.dumps(doc, sort_keys=True)}"
 
 
 def _control_from(node: HilNode, lines: TextIO, stop: threading.Event) -> threading.Thread:

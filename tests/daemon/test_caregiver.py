@@ -151,6 +151,22 @@ def test_cli_set_status_watch_policies(chair, tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_cli_script_answers_every_line_in_one_session(chair):
+    base = ["--chair", CHAIR, "--connect", chair.endpoint, "--user", "script", "--timeout", "5"]
+    lines = "set laps=0.6 power_per_lap=0.4\nset laps=1\nfly\nmode manual\nstatus\n"
+    done = caregiver_cli("script", *base, stdin=lines)
+    assert done.returncode == 0, done.stderr
+    answers = done.stdout.splitlines()
+    assert answers[0] == "ok ready"
+    assert answers[1].startswith("ok ") and "in force" in answers[1]
+    assert answers[2].startswith(f"error {EXIT_REFUSED} ") and "power_per_lap" in answers[2]
+    assert answers[3].startswith(f"error {EXIT_USAGE} 'fly'")
+    assert answers[4].startswith("ok ")
+    status = json.loads(answers[5].removeprefix("ok "))
+    assert (status["mode"], status["target"]) == ("manual", {"laps": 0.6, "power_per_lap": 0.4})
+    assert len(answers) == 6
+
+
 def test_cli_exit_codes(chair, capsys):
     base = ["--chair", CHAIR, "--connect", chair.endpoint, "--timeout", "2"]
     refused = caregiver_cli("set", "laps=1", *base)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+import threading
 
 import numpy as np
 
@@ -108,7 +110,15 @@ def test_control_actions_act_on_the_node_and_bad_lines_are_answered_not_raised()
         assert control(node, "fault drop@0:1,target=Ranges").startswith("ok fault drop@0:1")
         node.run(steps=3)
         assert node.estop_pressed
-        assert control(node, "time") == "ok time 0.030"
+        # status is taken by the stepping thread between two steps
+        stepper = threading.Timer(0.2, lambda: node.run(steps=1))
+        stepper.start()
+        answer = control(node, "status")
+        stepper.join()
+        assert answer.startswith("ok status {")
+        status = json.loads(answer.removeprefix("ok status "))
+        assert status["time"] == 0.03
+        assert status["frames_sent"]["SimClock"] == 3
         assert [f.fault.KIND for f in node.summary().faults] == ["drop"]
         assert control(node, "estop release") == "ok estop release"
         node.run(steps=1)

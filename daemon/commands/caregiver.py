@@ -12,6 +12,7 @@ import getpass
 import logging
 import sys
 from collections.abc import Callable
+from typing import cast, get_args
 
 from ...policies.schema import validate_document
 from ..caregiver import (
@@ -25,12 +26,14 @@ from ..caregiver import (
     parse_assignments,
     plot_policies,
 )
-from ..contract import PoliciesReply, StatusPayload, valid_name
+from ..contract import ModeName, PoliciesReply, StatusPayload, valid_name
 from ..errors import ConfigError, DaemonError
 from ..web.settings import DEFAULT_LISTEN as WEB_LISTEN
 from ..web.settings import WebSettings
 from ..zenoh_config import DEFAULT_LISTEN, ClientSettings
 
+#: The modes a ``mode`` request may name.
+MODES = get_args(ModeName)
 #: Shortest web app password ``caregiver passwd`` accepts.
 MIN_PASSWORD = 8
 
@@ -101,7 +104,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     set_.set_defaults(handler=run_set)
 
     mode = action("mode", "lower the driving mode (confirmed by the status)")
-    mode.add_argument("mode", choices=("standby", "manual", "shared", "autonomous"))
+    mode.add_argument("mode", choices=MODES)
     mode.set_defaults(handler=run_mode)
 
     status = action("status", "print the chair's status once")
@@ -232,8 +235,9 @@ def script_line(client: CaregiverClient, line: str, timeout: float) -> str:
         if words[:1] == ["set"] and len(words) > 1:
             done = client.set_preference(parse_assignments(words[1:]), timeout=timeout)
             return f"ok {done.message}"
-        if words[:1] == ["mode"] and len(words) == 2:
-            return f"ok {client.set_mode(words[1], timeout=timeout).message}"
+        if words[:1] == ["mode"] and len(words) == 2 and words[1] in MODES:
+            mode = cast(ModeName, words[1])
+            return f"ok {client.set_mode(mode, timeout=timeout).message}"
         if words == ["status"]:
             return f"ok {client.status(timeout).model_dump_json()}"
     except CaregiverError as err:

@@ -87,7 +87,10 @@ def register(sub: SubParsers) -> None:
         "--manual-only", action="store_true", help="ignore the Pareto set (the fallback unit)"
     )
     p.add_argument(
-        "--duration", type=float, default=None, help="stop after S seconds (simulated with --sim or --sim-clock)"
+        "--duration",
+        type=float,
+        default=None,
+        help="stop after S seconds (simulated with --sim or --sim-clock)",
     )
     p.add_argument(
         "--sim-clock",

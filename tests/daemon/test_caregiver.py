@@ -158,8 +158,10 @@ def test_cli_script_answers_every_line_in_one_session(chair):
     assert done.returncode == 0, done.stderr
     answers = done.stdout.splitlines()
     assert answers[0] == "ok ready"
-    assert answers[1].startswith("ok ") and "in force" in answers[1]
-    assert answers[2].startswith(f"error {EXIT_REFUSED} ") and "power_per_lap" in answers[2]
+    assert answers[1].startswith("ok ")
+    assert "in force" in answers[1]
+    assert answers[2].startswith(f"error {EXIT_REFUSED} ")
+    assert "power_per_lap" in answers[2]
     assert answers[3].startswith(f"error {EXIT_USAGE} 'fly'")
     assert answers[4].startswith("ok ")
     status = json.loads(answers[5].removeprefix("ok "))

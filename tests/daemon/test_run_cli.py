@@ -120,4 +120,6 @@ def test_sim_clock_ticks_on_an_external_simulators_clock_frames(tmp_path):
     stops = [r for r in read_audit(tmp_path / "state" / "audit.jsonl").records
              if r.event == "shutdown"]  # fmt: skip
     assert [r.fields["reason"] for r in stops] == ["duration over"]
-    assert 2.0 <= stops[0].t < 2.1  # the daemon's audit clock is the simulated one
+    at = stops[0].t
+    assert at is not None
+    assert 2.0 <= at < 2.1  # the daemon's audit clock is the simulated one

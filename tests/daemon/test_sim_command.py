@@ -14,8 +14,8 @@ from paretochair.daemon.cli import build_parser, main
 from paretochair.daemon.commands.sim import control
 from paretochair.drivers.bus import BusConfig
 from paretochair.sim.hil import HilNode
-from paretochair.sim.world import load_world
 from paretochair.sim.trajectory import load_trajectory
+from paretochair.sim.world import load_world
 
 
 def test_drive_then_render_writes_a_trajectory_and_a_png(tmp_path, capsys):
@@ -131,7 +131,8 @@ def test_control_actions_act_on_the_node_and_bad_lines_are_answered_not_raised()
             ("fault drop@x", "drop@x"),
         ]:
             answer = control(node, bad)
-            assert answer.startswith("error") and says in answer, answer
+            assert answer.startswith("error"), answer
+            assert says in answer, answer
     finally:
         node.close()
 
@@ -142,6 +143,7 @@ def test_sim_run_takes_its_actions_from_stdin():
          "--interface", "virtual", "--channel", "stdin-ctl-bus", "--duration", "1.5",
          "--control-stdin"],
         input="estop press\nnonsense\n", capture_output=True, text=True, timeout=120,
+        check=False,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "ok estop press\n" in proc.stdout

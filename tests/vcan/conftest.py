@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+from typing import Any
 
 import pytest
 
@@ -32,3 +33,23 @@ def vcan_channel() -> str:
     if not _vcan_available():
         pytest.fail(f"no usable SocketCAN interface {CHANNEL!r}: run the tier through .ci/vcan")
     return CHANNEL
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--long", action="store_true", help="tests/vcan: soak for 10 simulated minutes, not 2"
+    )
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    """The tier's report: tests run, faults injected, reaction times, frame counts."""
+    from .system import REPORT  # noqa: PLC0415
+
+    stats = terminalreporter.stats
+    counts = {k: len(stats.get(k, [])) for k in ("passed", "failed", "error", "skipped")}
+    terminalreporter.section("real SocketCAN tier report")
+    terminalreporter.write_line(
+        "tests run: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n)
+    )
+    for line in REPORT.lines():
+        terminalreporter.write_line(line)

@@ -220,7 +220,8 @@ CONTROL_ACTIONS = {
     "fault": "fault SPEC: inject a fault (its times are simulated s; a past start is now)",
     "end-faults": "end-faults [KIND]: end the active faults (of KIND)",
     "status": "status: one JSON line of the run so far (simulated time, laps, contacts, "
-    "commands received / rejected, frames sent, motor time-outs), taken between two steps",
+    "commands received / rejected, frames sent, motor time-outs and the last braking "
+    "events), taken between two steps",
 }
 
 
@@ -275,6 +276,16 @@ def _status_line(node: HilNode) -> str:
         "send_failures": {str(k): n for k, n in summary.send_failures.items()},
         "motor_state": str(motor.state),
         "motor_timeouts": motor.timeouts,
+        "braking": [
+            {
+                "cause": str(e.cause),
+                "began_at": e.began_at,
+                "last_command_at": e.last_command_at,
+                "v_start": e.v_start,
+                "standstill_at": e.standstill_at,
+            }
+            for e in motor.events[-3:]
+        ],
         "faults": len(summary.faults),
     }
     return f"ok status {json.dumps(doc, sort_keys=True)}"

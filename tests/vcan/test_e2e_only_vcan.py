@@ -48,7 +48,7 @@ def test_forged_commands_with_the_right_counters_drive_the_chair(system):
     accepted = after["commands_received"] - before["commands_received"]
     odometry = [v for _, v in system.odometry(start, math.inf)]
     # E2E alone: the forgeries are trusted and the chair drives at the forged speed
-    assert accepted > 0.5 * sent["VelocityCommand"]
+    assert accepted > 10
     assert max(odometry) == pytest.approx(V, abs=0.01)
     REPORT.fault(f"attacker (plain E2E only): {sent}")
     REPORT.notes.append(

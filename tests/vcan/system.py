@@ -50,6 +50,8 @@ GROUPS = ("estop_state", "estop_reset", "command")
 CAN_ERR_FLAG = 0x2000_0000
 #: Longest wall wait for anything a process should do at once (Python under TCG is slow).
 WALL = 240.0
+#: Longest wall wait for a Python process to start (imports take minutes under TCG).
+START = 900.0
 #: The sim's step, s.
 STEP = 0.01
 
@@ -311,6 +313,11 @@ def paretochair(*args: str) -> list[str]:
 # --------------------------------------------------------------------------- calibration
 
 
+#: The share of the pair's serialised speed the sim runs at (each has a core of its own,
+#: less what candump, this recorder and the caregiver take).
+HEADROOM = 0.8
+
+
 @functools.cache
 def calibrate() -> float:
     """The sim speed for this machine (at most real time).
@@ -319,7 +326,7 @@ def calibrate() -> float:
     in-process ``max`` pacing waits for every tick) and measures the wall seconds one
     simulated second takes: the cost of both, serialised. Apart, they have a core each
     but share them with candump, this process's recorder and the caregiver, so the sim
-    gets half of what the pair could do, never more than real time.
+    gets :data:`HEADROOM` of what the pair could do serialised, never more than real time.
     """
     from ..daemon.rig import close, rig  # noqa: PLC0415  (the in-process rig, only here)
 
@@ -332,7 +339,7 @@ def calibrate() -> float:
             per_sim_second = (time.perf_counter() - t0) / 2.0
         finally:
             close(r)
-    return max(0.05, min(1.0, 0.5 / per_sim_second))
+    return max(0.05, min(1.0, HEADROOM / per_sim_second))
 
 
 # --------------------------------------------------------------------------- the system
@@ -413,10 +420,12 @@ class System:
             stdin=False,
         )  # fmt: skip
         command = self.command_name
-        deadline = time.monotonic() + WALL
+        began = time.monotonic()
+        deadline = began + START
         while True:
             try:
                 self.recording.wait_for(lambda f: f.name == command, since, 5.0)
+                REPORT.started(self.daemon.name, time.monotonic() - began)
                 return self.daemon
             except TimeoutError:
                 if self.daemon.proc.poll() is not None or time.monotonic() > deadline:
@@ -442,7 +451,9 @@ class System:
             self.directory,
             stdin=True,
         )  # fmt: skip
-        self.caregiver.expect(lambda s: s == "ok ready")
+        began = time.monotonic()
+        self.caregiver.expect(lambda s: s == "ok ready", START)
+        REPORT.started("caregiver", time.monotonic() - began)
         return self.caregiver
 
     def latest_status(self) -> dict[str, Any]:
@@ -530,7 +541,9 @@ def start_system(channel: str, directory: Path, speed: float, options: Options) 
     sim = Process("sim", argv, directory, stdin=True)
     system = System(channel, directory, speed, options.auth, recording, sim, key_files=keys)
     try:
-        sim.expect(lambda s: s.startswith("running "))
+        began = time.monotonic()
+        sim.expect(lambda s: s.startswith("running "), START)
+        REPORT.started("sim", time.monotonic() - began)
         recording.wait_until(0.1, speed)
         if options.daemon:
             system.endpoint = loopback(free_port())
@@ -558,6 +571,9 @@ class TierReport:
 
     def fault(self, spec: str) -> None:
         self.faults.append(spec)
+
+    def started(self, process: str, wall: float) -> None:
+        self.notes.append(f"{process} process started in {wall:.0f} s wall")
 
     def reaction(self, what: str, seconds: float) -> None:
         self.reactions.setdefault(what, []).append(seconds)

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from .system import REPORT, WALL, Options, Process, System, calibrate, start_system
+from .system import REPORT, START, Options, Process, System, calibrate, start_system
 
 V = 0.3
 
@@ -43,7 +43,7 @@ def test_forged_commands_with_the_right_counters_drive_the_chair(system):
         stdin=False,
     )  # fmt: skip
     system.extra.append(attacker)
-    sent = json.loads(attacker.expect(lambda s: s.startswith("{"), WALL + 60))["sent"]
+    sent = json.loads(attacker.expect(lambda s: s.startswith("{"), START))["sent"]
     after = system.sim_status()
     accepted = after["commands_received"] - before["commands_received"]
     odometry = [v for _, v in system.odometry(start, math.inf)]

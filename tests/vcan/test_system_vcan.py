@@ -19,6 +19,7 @@ import sys
 from collections import Counter
 from collections.abc import Iterator
 from itertools import pairwise
+from typing import Any
 
 import pytest
 import zenoh
@@ -32,7 +33,7 @@ from ..daemon.zenoh_helpers import CHAIR, ROOT, plain_config
 from .system import (
     IDS,
     REPORT,
-    WALL,
+    START,
     Options,
     Process,
     System,
@@ -42,9 +43,13 @@ from .system import (
 )
 
 PRESETS = {p.name: p.target for p in ModeSettings().presets}
-#: The paper's order A -> C -> B (careful, fast, balanced), simulated seconds each.
+#: The paper's order A -> C -> B (careful, fast, balanced); a change every CHANGE_EVERY s.
 PHASES = ("careful", "fast", "balanced")
-PHASE = 30.0
+CHANGE_EVERY = 10.0
+#: Seconds after a change before its speed counts (the dwell, the policy's ramp).
+SETTLE = 3.0
+#: Largest growth of the daemon's resident memory over the soak, KiB.
+MEMORY_BOUND_KIB = 16 * 1024
 #: The command period (VelocityCommand(Auth)'s cycle time), s.
 PERIOD = 0.02
 #: Simulated minutes of the soak (``--long``: ten).
@@ -86,42 +91,92 @@ def _ensure_driving(system: System) -> None:
     assert system.driving(system.now - 1.0, math.inf), f"not driving again after {t:.1f} s"
 
 
-def test_the_papers_policy_switching_run(system):
-    autonomous = system.to_autonomous()
+#: What the soak measured, for the switching test that reads the same run.
+SOAK: dict[str, Any] = {}
+
+
+def test_soak_with_a_preference_change_every_few_seconds(system, request):
+    """The soak, and the paper's policy-switching run within it: A -> C -> B (careful,
+    fast, balanced) over and over, a change every ``CHANGE_EVERY`` simulated seconds."""
+    assert system.daemon is not None
     assert system.caregiver is not None
-    starts = []
-    laps0 = system.sim_status()["laps"]
-    for name in PHASES:
-        starts.append(system.now)
+    long = request.config.getoption("--long", default=False) or os.environ.get(
+        "PARETOCHAIR_VCAN_LONG"
+    )
+    minutes = 10.0 if long else SOAK_MINUTES
+    SOAK["autonomous"] = system.to_autonomous()
+    rss0 = system.daemon.rss_kib()
+    first = system.sim_status()
+    t0 = first["time"]
+    phases: list[tuple[str, float]] = []
+    while system.now < t0 + minutes * 60:
+        name = PHASES[len(phases) % len(PHASES)]
+        phases.append((name, system.now))
         system.caregiver.ask(f"set {_target(name)}")
-        system.until(starts[-1] + PHASE)
-    status = system.sim_status()
-    assert status["contact_steps"] == 0
-    assert status["laps"] > laps0, "no lap completed"
-    medians, policies = {}, {}
-    for name, t0 in zip(PHASES, starts, strict=True):
-        active = _policy_in(system, t0 + 5.0, t0 + PHASE)
-        assert len(active) == 1, (name, active)
-        policies[name] = active.pop()
-        medians[name] = statistics.median(v for _, v in system.odometry(t0 + 5.0, t0 + PHASE))
-    assert len(set(policies.values())) == 3
+        system.until(phases[-1][1] + CHANGE_EVERY)
+    last = system.sim_status()
+    t1 = last["time"]
+    rss1 = system.daemon.rss_kib()
+    SOAK.update(phases=phases, first=first, last=last, t1=t1)
+    # no deadline-miss burst: never three command periods without a command
+    commands = [t for t, _, _ in system.commands(t0, t1)]
+    gaps = [b - a for a, b in pairwise(commands)]
+    bursts = sum(1 for g in gaps if g > 3 * PERIOD + 1e-6)
+    misses = sum(1 for g in gaps if g > PERIOD + 1e-6)
+    assert bursts == 0
+    # memory: bounded
+    assert rss1 - rss0 <= MEMORY_BOUND_KIB, (rss0, rss1)
+    # every frame accounted for: what the sim sent = on the wire (+ candump's drops); the
+    # commands the daemon put on the wire = received + rejected by the motor controller
+    counts = _accounting(system, first, last, t0, t1)
+    REPORT.frames["soak"] = counts
+    missing = counts["sent by the sim"] - counts["on the wire (candump)"]
+    assert 0 <= missing <= counts["candump drops"], counts
+    assert counts["lost (counter gaps)"] <= counts["candump drops"], counts
+    assert abs(counts["commands unaccounted"]) <= 2, counts
+    assert last["contact_steps"] == 0
+    REPORT.notes.append(
+        f"soak: {minutes:g} simulated min, {len(phases)} preference changes, "
+        f"{len(commands)} commands, {misses} later than one period, 0 bursts, daemon RSS "
+        f"{rss0 / 1024:.1f} -> {rss1 / 1024:.1f} MiB (bound +{MEMORY_BOUND_KIB // 1024} MiB)"
+    )
+
+
+def test_the_papers_policy_switching_run(system):
+    """Within the soak: each policy in force after its request, laps without contact,
+    median speeds in the order the set predicts, the switch on the daemon's next tick."""
+    assert SOAK, "the soak ran first"
+    phases, first, last = SOAK["phases"], SOAK["first"], SOAK["last"]
+    assert last["contact_steps"] == 0
+    assert last["laps"] > first["laps"], "no lap completed"
+    ends = [t for _, t in phases[1:]] + [SOAK["t1"]]
+    speeds: dict[str, list[float]] = {}
+    policies: dict[str, set[int]] = {}
+    for (name, t0), t1 in zip(phases, ends, strict=True):
+        policies.setdefault(name, set()).update(_policy_in(system, t0 + SETTLE, t1))
+        speeds.setdefault(name, []).extend(v for _, v in system.odometry(t0 + SETTLE, t1))
+    assert all(len(p) == 1 for p in policies.values()), policies
+    chosen = {name: next(iter(p)) for name, p in policies.items()}
+    assert len(set(chosen.values())) == len(PHASES)
+    medians = {name: statistics.median(v) for name, v in speeds.items()}
     # the order the set predicts: more laps (the objective) is faster driving
-    predicted = sorted(PHASES, key=lambda n: _predicted_laps(policies[n]))
-    assert sorted(PHASES, key=lambda n: medians[n]) == predicted, (medians, policies)
+    predicted = sorted(PHASES, key=lambda n: _predicted_laps(chosen[n]))
+    assert sorted(PHASES, key=lambda n: medians[n]) == predicted, (medians, chosen)
     # the daemon switches on its next tick after the request reached it (its audit log,
     # stamped on the simulated clock, says when it arrived)
     audit = system.audit()
-    requests = [r for r in audit if r.event == "preference_request" and r.t >= autonomous]
-    applied = [r for r in audit if r.event == "preference_applied" and r.t >= autonomous]
-    assert len(requests) == len(applied) == len(PHASES)
+    start = SOAK["autonomous"]
+    requests = [r for r in audit if r.event == "preference_request" and (r.t or 0) >= start]
+    applied = [r for r in audit if r.event == "preference_applied" and (r.t or 0) >= start]
+    assert len(requests) == len(applied) == len(phases)
     for request, done in zip(requests, applied, strict=True):
-        delay = float(done.fields["time"]) - request.t
+        delay = float(done.fields["time"]) - (request.t or 0.0)
         assert delay <= PERIOD + 1e-6
         REPORT.reaction("preference request -> applied (daemon tick)", max(delay, 0.0))
     REPORT.notes.append(
-        "policy switching: "
-        + ", ".join(f"{n} policy {policies[n]} median {medians[n]:.2f} m/s" for n in PHASES)
-        + f", laps {status['laps'] - laps0}, contacts 0"
+        "policy switching (A -> C -> B): "
+        + ", ".join(f"{n} policy {chosen[n]} median {medians[n]:.2f} m/s" for n in PHASES)
+        + f"; laps {last['laps'] - first['laps']}, contacts 0"
     )
 
 
@@ -204,28 +259,30 @@ def test_silent_ranges_bring_the_command_to_zero_within_500_ms(system):
     _ensure_driving(system)
 
 
-@pytest.mark.parametrize(
-    "spec",
-    [
-        "corrupt@{t}:0.03,target=Ranges,how=crc",
-        "freeze-counter@{t}:0.15,target=Ranges",
-        "corrupt@{t}:0.03,target=Joystick,how=length",
-    ],
+#: Bad frames from the sim, one after the other (their times: simulated s from the start).
+BAD_FRAMES = (
+    "corrupt@{t}:0.03,target=Ranges,how=crc",
+    "freeze-counter@{t}:0.15,target=Ranges",
+    "corrupt@{t}:0.03,target=Joystick,how=length",
 )
-def test_bad_frames_are_counted_ignored_and_the_chair_stays_safe(system, spec):
+
+
+def test_bad_frames_are_counted_ignored_and_the_chair_stays_safe(system):
     _ensure_driving(system)
-    start = round(system.now + 1.0, 2)
-    text = spec.format(t=f"{start:g}")
-    system.fault(text)
-    REPORT.fault(text)
-    system.until(start + 2.0)
-    bad = [f for f in system.recording.between(start - 0.01, start + 0.2) if _damaged(f)]
-    if "freeze" not in text:
-        assert bad, "the damaged frames are on the wire"
+    begin = system.now + 1.0
+    for k, spec in enumerate(BAD_FRAMES):
+        text = spec.format(t=f"{round(begin + 1.5 * k, 2):g}")
+        system.fault(text)
+        REPORT.fault(text)
+    end = begin + 1.5 * len(BAD_FRAMES)
+    system.until(end + 0.5)
+    bad = [f for f in system.recording.between(begin - 0.01, end) if _damaged(f)]
+    assert len(bad) >= 2, "the damaged frames are on the wire"
     # commands at their rate throughout; every one that drives came with a fresh view
-    commands = system.commands(start - 0.5, start + 1.5)
+    commands = system.commands(begin - 0.5, end)
     assert max(b - a for (a, _, _), (b, _, _) in pairwise(commands)) <= 3 * PERIOD + 1e-6
-    _no_stale_driving(system, start - 0.5, start + 1.5)
+    _no_stale_driving(system, begin - 0.5, end)
+    REPORT.notes.append(f"bad frames: {len(bad)} damaged frames on the wire, none driven on")
 
 
 def _damaged(frame) -> bool:
@@ -277,7 +334,7 @@ def test_an_attacker_cannot_release_reset_or_drive_the_chair(system):
         stdin=False,
     )  # fmt: skip
     system.extra.append(attacker)
-    sent = json.loads(attacker.expect(lambda s: s.startswith("{"), WALL + 60))["sent"]
+    sent = json.loads(attacker.expect(lambda s: s.startswith("{"), START))["sent"]
     attack_end = system.now
     system.sim.ask("estop release")
     system.wait(1.5)
@@ -351,50 +408,6 @@ def test_a_flood_never_lets_the_chair_drive_on_stale_data(system):
             named = {str(s["stop_reason"]) for t, s in statuses if a <= t <= b + 0.2}
             assert named - {"none"}, f"command gap {a:.2f}-{b:.2f} s without a named stop"
     _no_stale_driving(system, start, end)
-
-
-def test_soak(system, request):
-    assert system.daemon is not None
-    assert system.caregiver is not None
-    long = request.config.getoption("--long", default=False) or os.environ.get(
-        "PARETOCHAIR_VCAN_LONG"
-    )
-    minutes = 10.0 if long else SOAK_MINUTES
-    _ensure_driving(system)
-    rss0 = system.daemon.rss_kib()
-    first = system.sim_status()
-    t0 = first["time"]
-    names = ["careful", "fast", "balanced"]
-    k = 0
-    while system.now < t0 + minutes * 60:
-        system.caregiver.ask(f"set {_target(names[k % 3])}")
-        k += 1
-        system.wait(5.0)
-    last = system.sim_status()
-    t1 = last["time"]
-    rss1 = system.daemon.rss_kib()
-    # no deadline-miss burst: never three command periods without a command
-    commands = [t for t, _, _ in system.commands(t0, t1)]
-    gaps = [b - a for a, b in pairwise(commands)]
-    bursts = sum(1 for g in gaps if g > 3 * PERIOD + 1e-6)
-    misses = sum(1 for g in gaps if g > PERIOD + 1e-6)
-    assert bursts == 0
-    # memory: bounded
-    assert rss1 - rss0 <= 16 * 1024, (rss0, rss1)
-    # every frame accounted for: what the sim sent = on the wire + lost; the commands the
-    # daemon put on the wire = received + rejected by the motor controller + lost
-    counts = _accounting(system, first, last, t0, t1)
-    REPORT.frames["soak"] = counts
-    missing = counts["sent by the sim"] - counts["on the wire (candump)"]
-    assert 0 <= missing <= counts["candump drops"], counts
-    assert counts["lost (counter gaps)"] <= counts["candump drops"], counts
-    assert abs(counts["commands unaccounted"]) <= 2
-    assert system.sim_status()["contact_steps"] == 0
-    REPORT.notes.append(
-        f"soak: {minutes:g} simulated min, {k} preference changes, {len(commands)} commands, "
-        f"{misses} late by > 1 period, 0 bursts, daemon RSS {rss0 / 1024:.1f} -> "
-        f"{rss1 / 1024:.1f} MiB"
-    )
 
 
 def _accounting(system: System, first, last, t0: float, t1: float) -> Counter[str]:

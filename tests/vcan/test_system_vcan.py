@@ -42,6 +42,12 @@ from .system import (
     start_system,
 )
 
+#: Opt-in (``PARETOCHAIR_VCAN_SYSTEM=1 bash .ci/vcan``): under TCG on the 2-core CI machine
+#: each of its Python processes took 3-4 wall minutes to start and the sim ran at 0.16x
+#: real time, so the module does not fit the tier's 20 minutes yet (issue #14).
+#: The fixture's start-up counts against the first test's time-out: a generous one.
+pytestmark = [pytest.mark.system, pytest.mark.timeout(7200)]
+
 PRESETS = {p.name: p.target for p in ModeSettings().presets}
 #: The paper's order A -> C -> B (careful, fast, balanced); a change every CHANGE_EVERY s.
 PHASES = ("careful", "fast", "balanced")

@@ -560,6 +560,11 @@ class HilNode:
         return self.chair.velocity
 
     @property
+    def time(self) -> float:
+        """The simulated time of the next step, s (the last SimClock frame sent)."""
+        return self._time
+
+    @property
     def estop_pressed(self) -> bool:
         """The e-stop is pressed (API / config) or an e-stop fault is active."""
         return self._estop or self._faults.estop() is not None
@@ -611,6 +616,17 @@ class HilNode:
         checked = self.targets.check(fault)
         self._events.put(lambda: self._faults.add(checked, self._time))
         return checked
+
+    def summary_between_steps(self, timeout: float) -> HilSummary | None:
+        """The summary taken by the stepping thread between two steps (None: no step came
+        within ``timeout`` wall s): every frame it counts went out before the SimClock
+        frame of :attr:`HilSummary.steps` · ``dt``, none after it."""
+        taken: queue.Queue[HilSummary] = queue.Queue(maxsize=1)
+        self._events.put(lambda: taken.put(self.summary()))
+        try:
+            return taken.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
     def end_faults(self, kind: str | None = None) -> None:
         """End the active faults (of ``kind``) at the next step."""

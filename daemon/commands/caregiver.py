@@ -12,6 +12,7 @@ import getpass
 import logging
 import sys
 from collections.abc import Callable
+from typing import cast, get_args
 
 from ...policies.schema import validate_document
 from ..caregiver import (
@@ -25,12 +26,14 @@ from ..caregiver import (
     parse_assignments,
     plot_policies,
 )
-from ..contract import PoliciesReply, StatusPayload, valid_name
+from ..contract import ModeName, PoliciesReply, StatusPayload, valid_name
 from ..errors import ConfigError, DaemonError
 from ..web.settings import DEFAULT_LISTEN as WEB_LISTEN
 from ..web.settings import WebSettings
 from ..zenoh_config import DEFAULT_LISTEN, ClientSettings
 
+#: The modes a ``mode`` request may name.
+MODES = get_args(ModeName)
 #: Shortest web app password ``caregiver passwd`` accepts.
 MIN_PASSWORD = 8
 
@@ -101,7 +104,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     set_.set_defaults(handler=run_set)
 
     mode = action("mode", "lower the driving mode (confirmed by the status)")
-    mode.add_argument("mode", choices=("standby", "manual", "shared", "autonomous"))
+    mode.add_argument("mode", choices=MODES)
     mode.set_defaults(handler=run_mode)
 
     status = action("status", "print the chair's status once")
@@ -112,6 +115,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     watch.add_argument("--json", action="store_true", help="one status JSON per line")
     watch.add_argument("--count", type=int, metavar="N", help="stop after N statuses")
     watch.set_defaults(handler=run_watch)
+
+    script = action(
+        "script",
+        "one session, many requests: read `set OBJ=W ...`, `mode M` or `status` lines on "
+        "stdin; answer each with one line `ok ...` (status: its JSON) or `error CODE ...`",
+    )
+    script.set_defaults(handler=run_script)
 
     policies = action("policies", "print the chair's Pareto front as a table")
     policies.add_argument(
@@ -213,6 +223,35 @@ def run_watch(args: argparse.Namespace) -> int:
             print(status.model_dump_json() if args.json else format_status_line(status), flush=True)
             if args.count is not None and n >= args.count:
                 break
+        return EXIT_OK
+
+    return _with_client(args, act)
+
+
+def script_line(client: CaregiverClient, line: str, timeout: float) -> str:
+    """Carry out one ``caregiver script`` line; its answer (never raises a client error)."""
+    words = line.split()
+    try:
+        if words[:1] == ["set"] and len(words) > 1:
+            done = client.set_preference(parse_assignments(words[1:]), timeout=timeout)
+            return f"ok {done.message}"
+        if words[:1] == ["mode"] and len(words) == 2 and words[1] in MODES:
+            mode = cast(ModeName, words[1])
+            return f"ok {client.set_mode(mode, timeout=timeout).message}"
+        if words == ["status"]:
+            return f"ok {client.status(timeout).model_dump_json()}"
+    except CaregiverError as err:
+        return f"error {err.exit_code} {err}"
+    return f"error {EXIT_USAGE} {line.strip()!r}: not `set OBJ=W ...`, `mode M` or `status`"
+
+
+def run_script(args: argparse.Namespace) -> int:
+    """``caregiver script``: one Zenoh session for every line of stdin, until it ends."""
+
+    def act(client: CaregiverClient) -> int:
+        print("ok ready", flush=True)
+        for line in sys.stdin:
+            print(script_line(client, line, args.timeout), flush=True)
         return EXIT_OK
 
     return _with_client(args, act)

@@ -36,8 +36,12 @@ class Ticker(Protocol):
         """The control clock now, s."""
         ...
 
-    def wait_next(self, stop: threading.Event) -> float | None:
-        """Block until the next tick is due; its due time, or None once ``stop`` is set."""
+    def wait_next(self, stop: threading.Event, timeout: float | None = None) -> float | None:
+        """Block until the next tick is due; its due time, or None once ``stop`` is set.
+
+        With ``timeout`` (wall seconds), also None when no tick fell due within it: the
+        stop sequence must end even when the clock that drives it has stopped.
+        """
         ...
 
     def lateness(self, due: float) -> float:
@@ -64,8 +68,8 @@ class MonotonicTicker:
         """Monotonic time of tick 0."""
         return self._t0
 
-    def wait_next(self, stop: threading.Event) -> float | None:
-        """Sleep until the next due time (interrupted by ``stop``)."""
+    def wait_next(self, stop: threading.Event, timeout: float | None = None) -> float | None:
+        """Sleep until the next due time (interrupted by ``stop``, bounded by ``timeout``)."""
         due = self._t0 + self._k * self.period
         now = time.monotonic()
         if now - due > self.period:
@@ -73,8 +77,11 @@ class MonotonicTicker:
             self.skipped += missed
             self._k += missed
             due = self._t0 + self._k * self.period
-        self._k += 1
         wait = due - now
+        if timeout is not None and wait > timeout:
+            stop.wait(timeout)  # the tick stays due: the next call waits for it again
+            return None
+        self._k += 1
         if wait > 0 and stop.wait(wait):
             return None
         return None if stop.is_set() else due
@@ -118,8 +125,9 @@ class SimTicker:
                 self._time = sim_time
                 self._cond.notify_all()
 
-    def wait_next(self, stop: threading.Event) -> float | None:
-        """Block until the clock reaches the next due time."""
+    def wait_next(self, stop: threading.Event, timeout: float | None = None) -> float | None:
+        """Block until the clock reaches the next due time (or ``timeout`` wall seconds)."""
+        give_up = math.inf if timeout is None else time.monotonic() + timeout
         with self._cond:
             while True:
                 if stop.is_set():
@@ -135,7 +143,10 @@ class SimTicker:
                             due = self._k * self.period
                         self._k += 1
                         return due
-                self._cond.wait(self._stall)
+                left = give_up - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(min(self._stall, left))
 
     def lateness(self, due: float) -> float:
         """The newest simulated time minus ``due``."""

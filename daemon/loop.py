@@ -16,7 +16,9 @@ tick is caught: the loop sends a hold (``drive_enable = 0``) in its place and co
 Stopping (:meth:`ControlLoop.request_stop`, SIGTERM / SIGINT through the service): the
 ticks carry ``shutdown``, so the chair is held on the hold ramp; once it is measured at
 standstill (or after ``shutdown_timeout``), three more hold frames in standby go out and
-:meth:`ControlLoop.run` returns.
+:meth:`ControlLoop.run` returns. When the clock stops while stopping (a simulator that died
+under ``--sim-clock``), a wait longer than ``STOP_CLOCK_WAIT`` wall seconds ends the
+sequence at once: one shutdown tick and the three holds go out, and ``run`` returns.
 """
 
 from __future__ import annotations
@@ -43,6 +45,10 @@ log = logging.getLogger(__name__)
 
 #: Hold frames sent in standby after standstill when stopping.
 FINAL_HOLDS = 3
+#: Wall seconds the stop sequence waits for a tick before it goes on without one: a
+#: simulator that died (``--sim-clock``) stops the clock that drives the sequence, and a
+#: daemon asked to stop must still send its holds and exit, not wait for time to move.
+STOP_CLOCK_WAIT = 1.0
 #: Queued requests beyond this are refused by the port (flood protection).
 MAX_QUEUED = 64
 
@@ -200,13 +206,18 @@ class ControlLoop:
         never = threading.Event()
         try:
             while True:
-                due = self._ticker.wait_next(never if self._stop.is_set() else self._stop)
+                stalled = False
+                if self._stop.is_set():
+                    due = self._ticker.wait_next(never, STOP_CLOCK_WAIT)
+                    stalled = due is None
+                else:
+                    due = self._ticker.wait_next(self._stop)
                 if due is None:  # a stop request interrupted the wait: tick at once
                     due = self._ticker.clock()
-                if self._iteration(due):
+                if self._iteration(due) or stalled:
                     break
             for _ in range(FINAL_HOLDS):
-                due = self._ticker.wait_next(never)
+                due = self._ticker.wait_next(never, STOP_CLOCK_WAIT)
                 if due is None:
                     due = self._ticker.clock()
                 self._send_final_hold(due)

@@ -12,11 +12,12 @@ from typing import Literal
 
 #: Measured on the 2-core development machine (Intel Xeon, 2 workers where a run has
 #: them), for the estimate --full states before it starts: anthrax FSC evaluations per
-#: second (conjugate-gradient local search included), shuttle-run trial steps per second
+#: second (conjugate-gradient local search and the final ε-archive included: one
+#: 50,000-evaluation run takes 9-15 s, 4 and 2 nodes), shuttle-run trial steps per second
 #: on the fast kernel during evolution (paper formulation: the shipped set's 250,000
 #: evaluations of 20,000 steps in 1114 s; deployable: 250,000 in 2128 s), pymunk chair
 #: steps per second, and the daemon + simulated chair's speed factor over real time.
-ANTHRAX_EVALS_PER_S = 1000.0
+ANTHRAX_EVALS_PER_S = 3500.0
 KERNEL_STEPS_PER_S = {"shuttle-run": 4.5e6, "shuttle-run-deployable": 2.35e6}
 PYMUNK_STEPS_PER_S = 3500.0
 SWITCHING_SPEED_FACTOR = 18.0

@@ -53,12 +53,13 @@ def _box(f: FloatArray, eps: FloatArray) -> FloatArray:
     return np.floor(f / eps)
 
 
-def _box_dominates(a: FloatArray, b: FloatArray) -> bool:
-    return bool(np.all(a <= b) and np.any(a < b))
-
-
 class EpsilonArchive:
-    """A box ε-Pareto archive over points in minimisation form (module docstring)."""
+    """A box ε-Pareto archive over points in minimisation form (module docstring).
+
+    The members' points and boxes are kept as arrays, so that an offer compares a box
+    with every member's at once: the exact archive of a 50,000-evaluation anthrax run
+    offers thousands of points, and a member-by-member loop took most of the run.
+    """
 
     def __init__(self, epsilon: npt.ArrayLike) -> None:
         """An empty archive with additive ``epsilon`` (M,) > 0, in minimisation-form units."""
@@ -69,34 +70,36 @@ class EpsilonArchive:
             or not np.all(np.isfinite(self.epsilon))
         ):
             raise EvolutionError(f"epsilon must be finite values > 0, got {epsilon!r}")
-        self._members: list[tuple[int, FloatArray, FloatArray]] = []  # (key, f, box)
+        m = self.epsilon.shape[0]
+        self._keys: list[int] = []  # in the order the members entered
+        self._f = np.zeros((0, m))
+        self._boxes = np.zeros((0, m))
 
     def __len__(self) -> int:
-        return len(self._members)
+        return len(self._keys)
 
     @property
     def keys(self) -> list[int]:
         """The keys of the members, in the order they entered."""
-        return [key for key, _, _ in self._members]
+        return list(self._keys)
 
     def offer(self, key: int, f: npt.ArrayLike) -> bool:
         """Offer the point ``f`` (feasible, minimisation form) under ``key``; True if it entered."""
         point = np.asarray(f, dtype=np.float64)
         box = _box(point, self.epsilon)
-        survivors: list[tuple[int, FloatArray, FloatArray]] = []
-        for member in self._members:
-            _, member_f, member_box = member
-            if _box_dominates(member_box, box):
-                return False
-            if np.array_equal(member_box, box):
-                if not self._replaces(point, member_f, box):
-                    return False
-                continue  # the newcomer takes this box
-            if _box_dominates(box, member_box):
-                continue
-            survivors.append(member)
-        survivors.append((key, point, box))
-        self._members = survivors
+        boxes = self._boxes
+        below, above = boxes <= box, boxes >= box
+        same = (below & above).all(axis=1)
+        if np.any(below.all(axis=1) & ~same):
+            return False  # a member's box dominates this one's
+        held = np.flatnonzero(same)  # at most one: a box holds one member
+        if held.shape[0] and not self._replaces(point, self._f[held[0]], box):
+            return False
+        # members whose box this one's dominates leave, and so does the one it replaces
+        stay = ~above.all(axis=1)
+        self._keys = [self._keys[i] for i in np.flatnonzero(stay).tolist()] + [key]
+        self._f = np.vstack([self._f[stay], point[None, :]])
+        self._boxes = np.vstack([boxes[stay], box[None, :]])
         return True
 
     def _replaces(self, point: FloatArray, member: FloatArray, box: FloatArray) -> bool:

@@ -8,6 +8,7 @@ import time
 import pytest
 
 from paretochair.daemon.cli import main
+from paretochair.daemon.loop import STOP_CLOCK_WAIT
 from paretochair.daemon.reasons import Stop
 from paretochair.daemon.recorder import read_recording
 from paretochair.daemon.simulation import GATE_TIMEOUT
@@ -87,6 +88,28 @@ def test_stopping_holds_until_standstill_then_sends_three_holds_in_standby(tmp_p
         assert command is not None
         assert command.value.mode is Mode.STANDBY
         assert not command.value.drive_enable
+    finally:
+        close(r)
+
+
+@pytest.mark.safety("SR-SHUTDOWN-01")
+def test_stopping_ends_with_its_holds_when_the_simulated_clock_has_died(tmp_path):
+    # --sim-clock: the simulator is the time master; once it is gone no tick falls due,
+    # and before the fix the stop sequence waited for one for ever (the daemon hung)
+    r = rig(tmp_path)
+    try:
+        push(r, 1.5, 0, 100)
+        r.run(3.0)
+        r.chair.stop()  # the simulated chair dies: no more clock frames
+        ticks = r.daemon.loop.ticks
+        started = time.monotonic()
+        r.daemon.request_stop()
+        assert r.daemon.loop.done.wait(4 * STOP_CLOCK_WAIT + 5.0)
+        assert time.monotonic() - started < 4 * STOP_CLOCK_WAIT + 5.0
+        after = [d for d in r.reports if d.inputs.shutdown]
+        assert r.daemon.loop.ticks == ticks + len(after) >= ticks + 1
+        assert all(not d.decision.command.drive_enable for d in after)
+        assert all(Stop.SHUTDOWN in d.decision.stops for d in after)
     finally:
         close(r)
 

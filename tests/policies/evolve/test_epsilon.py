@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,43 @@ def test_within_a_box_the_dominating_point_then_the_one_nearest_the_corner_stays
     assert archive.keys == [5]
     with pytest.raises(EvolutionError):
         EpsilonArchive([1.0, 0.0])
+
+
+def _reference_offer(members, eps, key, point):
+    """The archive's rule member by member (Laumanns et al.): the oracle of the array form."""
+    box = np.floor(point / eps)
+    survivors = []
+    for member in members:
+        _, f, member_box = member
+        if np.all(member_box <= box) and np.any(member_box < box):
+            return members, False
+        if np.array_equal(member_box, box):
+            if np.all(f <= point) and np.any(f < point):
+                return members, False
+            if not (np.all(point <= f) and np.any(point < f)):
+                corner = box * eps
+                if math.fsum(((point - corner) / eps) ** 2) >= math.fsum(((f - corner) / eps) ** 2):
+                    return members, False
+            continue
+        if np.all(box <= member_box) and np.any(box < member_box):
+            continue
+        survivors.append(member)
+    return [*survivors, (key, point, box)], True
+
+
+@pytest.mark.parametrize("m", [2, 3])
+@pytest.mark.parametrize("seed", range(4))
+def test_the_archive_keeps_what_the_member_by_member_rule_keeps(m, seed):
+    # coarse grids make shared boxes, equal points and ties common
+    rng = np.random.default_rng(seed)
+    eps = rng.uniform(0.05, 0.3, m)
+    points = np.round(rng.random((300, m)) * rng.choice([1.0, 4.0]), 2)
+    archive = EpsilonArchive(eps)
+    members: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for key, p in enumerate(points):
+        members, entered = _reference_offer(members, eps, key, p)
+        assert archive.offer(key, p) == entered, key
+        assert archive.keys == [k for k, _, _ in members]
 
 
 def test_without_a_feasible_point_the_least_violating_ones_are_kept():

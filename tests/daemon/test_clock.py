@@ -1,0 +1,52 @@
+"""The tickers: the wall-clock bound on a wait, on both clocks."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from paretochair.daemon.clock import MonotonicTicker, SimTicker
+
+
+def test_a_sim_ticker_whose_clock_stalls_gives_up_after_the_timeout_and_keeps_the_tick():
+    ticker = SimTicker(0.02, stall_timeout=0.05)
+    ticker.advance(0.0)
+    never = threading.Event()
+    assert ticker.wait_next(never, 0.2) == 0.0
+    started = time.monotonic()
+    assert ticker.wait_next(never, 0.2) is None  # no clock frame reaches 0.02 s
+    assert 0.2 <= time.monotonic() - started < 1.0
+    ticker.advance(0.02)
+    assert ticker.wait_next(never, 0.2) == 0.02  # the tick it gave up on is still due
+    assert ticker.skipped == 0
+
+
+def test_a_sim_ticker_wakes_for_a_clock_frame_within_its_timeout():
+    ticker = SimTicker(0.02)
+    ticker.advance(0.0)
+    never = threading.Event()
+    ticker.wait_next(never)
+    timer = threading.Timer(0.1, ticker.advance, (0.021,))
+    timer.start()
+    try:
+        assert ticker.wait_next(never, 5.0) == 0.02
+    finally:
+        timer.cancel()
+
+
+def test_a_monotonic_ticker_longer_than_its_timeout_returns_none_and_keeps_the_tick():
+    ticker = MonotonicTicker(0.5)
+    never = threading.Event()
+    assert ticker.wait_next(never) == ticker.start
+    started = time.monotonic()
+    assert ticker.wait_next(never, 0.05) is None
+    assert time.monotonic() - started < 0.4
+    assert ticker.wait_next(never, 1.0) == ticker.start + 0.5
+    assert ticker.skipped == 0
+
+
+def test_a_stop_request_still_interrupts_a_bounded_wait():
+    ticker = SimTicker(0.02)
+    stop = threading.Event()
+    stop.set()
+    assert ticker.wait_next(stop, 5.0) is None

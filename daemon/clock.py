@@ -9,7 +9,8 @@ clock the receiver stamps frames with, so that ``now - stamp`` is an age:
 - :class:`SimTicker` — simulated time, like ROS's ``use_sim_time``. The simulator is the
   time master: its ``SimClock`` frames carry the simulated time, the receiver stamps every
   frame with the newest one (:meth:`SimTicker.clock`), and tick k runs when a clock frame
-  at or after ``k·period`` has arrived. The simulator never waits for the daemon; a tick
+  at or after ``k·period`` has arrived (the first tick: the first due time at or after the
+  first clock frame it is fed). The simulator never waits for the daemon; a tick
   it has already overtaken by more than a period is skipped and counted.
 
 Both measure how late the command of a tick went out (:meth:`Ticker.lateness`) on the
@@ -121,6 +122,12 @@ class SimTicker:
     def advance(self, sim_time: float) -> None:
         """A clock frame carrying ``sim_time`` arrived."""
         with self._cond:
+            if self._time is None:
+                # tick 0 is the first due time at or after the first clock frame it is
+                # fed, as the monotonic ticker's is "now": the receiver takes a few clock
+                # frames to synchronise its E2E state before it accepts one, and a tick
+                # due before the daemon could trust any frame would start it with a miss
+                self._k = max(self._k, math.ceil(sim_time / self.period - 1e-9))
             if self._time is None or sim_time > self._time:
                 self._time = sim_time
                 self._cond.notify_all()

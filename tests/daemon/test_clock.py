@@ -50,3 +50,16 @@ def test_a_stop_request_still_interrupts_a_bounded_wait():
     stop = threading.Event()
     stop.set()
     assert ticker.wait_next(stop, 5.0) is None
+
+
+def test_a_sim_ticker_starts_at_the_first_clock_frame_it_is_fed_not_at_zero():
+    # the receiver accepts clock frames only once its E2E state is synchronised: a tick
+    # due at 0 s would go out late by however long that took, a miss at every start
+    ticker = SimTicker(0.02)
+    ticker.advance(0.05)
+    never = threading.Event()
+    assert ticker.wait_next(never, 1.0) is None  # 0.06 s is the first due time
+    ticker.advance(0.06)
+    assert ticker.wait_next(never, 1.0) == 0.06
+    assert ticker.lateness(0.06) == 0.0
+    assert ticker.skipped == 0

@@ -114,6 +114,18 @@ def test_stopping_ends_with_its_holds_when_the_simulated_clock_has_died(tmp_path
         close(r)
 
 
+def test_a_daemon_started_with_the_simulator_misses_no_deadline_at_start(tmp_path):
+    r = rig(tmp_path)
+    try:
+        r.run(2.0)
+        assert r.reports
+        assert r.reports[0].lateness <= 1e-9
+        assert r.daemon.loop.deadline_misses == 0
+        assert r.daemon.ticker.skipped == 0
+    finally:
+        close(r)
+
+
 @pytest.mark.safety("SR-RECORD-01")
 def test_a_recorded_run_replays_bit_for_bit(tmp_path, capsys):
     r = rig(tmp_path, recorder={"enabled": True}, enable=True)

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import coo_array
-from scipy.sparse.csgraph import dijkstra
 
 from ..policies.arrays import FloatArray, IntArray
 from .errors import SimError
@@ -175,6 +173,11 @@ class NavigationField:
             dst.append(ids[b][ok])
             length = grid.cell * math.hypot(dr, dc)
             cost.append(length * 0.5 * (weight[a][ok] + weight[b][ok]))
+        # scipy only here: a simulated chair without a scripted user (`paretochair sim run`
+        # under the VM tier) then starts without its ~300 modules
+        from scipy.sparse import coo_array  # noqa: PLC0415
+        from scipy.sparse.csgraph import dijkstra  # noqa: PLC0415
+
         graph = coo_array(
             (np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
             shape=(rows * cols, rows * cols),

@@ -26,13 +26,14 @@ from ...drivers.canlog import (
     replay,
 )
 from ...drivers.secoc import new_key_file, write_key_file
+from . import help_of
 
 LOG_FORMATS = "candump -l .log, .asc or .blf"
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``can`` sub-command and its own sub-commands."""
-    parser = sub.add_parser("can", help="record, replay and decode CAN sessions")
+    parser = sub.add_parser("can", help=help_of("can"))
     can_sub = parser.add_subparsers(dest="can_command", required=True, metavar="ACTION")
 
     rec = can_sub.add_parser("record", help=f"record a bus to a log file ({LOG_FORMATS})")

@@ -31,6 +31,7 @@ from ..errors import ConfigError, DaemonError
 from ..web.settings import DEFAULT_LISTEN as WEB_LISTEN
 from ..web.settings import WebSettings
 from ..zenoh_config import DEFAULT_LISTEN, ClientSettings
+from . import help_of
 
 #: The modes a ``mode`` request may name.
 MODES = get_args(ModeName)
@@ -74,7 +75,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     parser = sub.add_parser(
         "caregiver",
-        help="set the preference, lower the mode, read the status of a chair over Zenoh",
+        help=help_of("caregiver"),
         description="The caregiver's client of a chair. Every change is confirmed by the "
         "chair's status: a request is done only when the status shows it in force.",
         epilog=_EPILOG,

@@ -50,6 +50,7 @@ from ..loop import TickReport
 from ..retrace import Pose, advance
 from ..service import Daemon
 from ..simulation import InProcessChair
+from . import help_of
 
 #: The shipped set (package data of ``paretochair.sim``).
 SHIPPED_SET = "sets/shuttle-run.json"
@@ -77,7 +78,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``demo`` sub-command."""
     p = sub.add_parser(
         "demo",
-        help="the daemon drives the simulated chair over CAN while the preference changes",
+        help=help_of("demo"),
     )
     p.add_argument("--set", default=None, help="Pareto set file (default: the shipped one)")
     p.add_argument("--world", default="shuttle-run", help="world (default: shuttle-run)")

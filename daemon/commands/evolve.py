@@ -21,6 +21,7 @@ from ...policies.setfile import read_set, write_set
 from ..errors import ConfigError
 from ..problems import default_registry
 from ..progress import ProgressBar
+from . import help_of
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -29,7 +30,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     listing = "; ".join(f"{e.name}: {e.summary}" for e in registry)
     parser = sub.add_parser(
         "evolve",
-        help="evolve a Pareto set of policies with NSGA2-LS",
+        help=help_of("evolve"),
         description=f"Evolve a Pareto set with NSGA2-LS. Problems: {listing}.",
     )
     parser.add_argument("problem", metavar="PROBLEM", help="problem name")

@@ -17,11 +17,12 @@ from ...policies.rnn import RNNSpec
 from ...policies.selector import SELECTORS, get_selector, parse_preference
 from ...policies.setfile import SetFile, load_key, load_set_file, write_set
 from ..errors import ConfigError
+from . import help_of
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``policies`` sub-command and its actions."""
-    parser = sub.add_parser("policies", help="inspect, select from, plot and merge Pareto sets")
+    parser = sub.add_parser("policies", help=help_of("policies"))
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
 
     show = actions.add_parser("show", help="print a set's header and a table of its policies")

@@ -23,6 +23,7 @@ from ..recorder import Recording, read_recording, same_decision
 from ..service import build_runner
 from ..tick import Controller, Decision
 from ..timing import derive_timing
+from . import help_of
 
 #: Mismatches printed before giving up on listing them.
 SHOWN = 5
@@ -30,7 +31,7 @@ SHOWN = 5
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``replay-ticks`` sub-command."""
-    p = sub.add_parser("replay-ticks", help="re-run a tick recording and check every decision")
+    p = sub.add_parser("replay-ticks", help=help_of("replay-ticks"))
     p.add_argument("file", help="the recording (recorder.path in the state directory)")
     p.add_argument("--set", default=None, help="the Pareto set file, if it has moved")
     p.set_defaults(handler=run)

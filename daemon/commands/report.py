@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import help_of
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``report`` sub-command."""
     p = sub.add_parser(
         "report",
-        help="reproduce the paper's experiments: DIR/results.md with figures",
+        help=help_of("report"),
         description=(
             "Reproduce the paper's experiments (anthrax fronts and seven policies, both "
             "shuttle-run fronts, speed distributions, switching through the daemon, "

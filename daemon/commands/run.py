@@ -47,11 +47,10 @@ import signal
 import threading
 from collections.abc import Callable, Iterable, Mapping
 from types import FrameType
-from typing import Any, TypeAlias
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
-from ...sim.hil import HilConfig, parse_speed
 from ...sim.joystick import USERS, make_user
 from ...sim.world import World, builtin_worlds, load_world
 from ..config import LoadedConfig, load_config
@@ -59,8 +58,11 @@ from ..errors import DaemonError
 from ..loop import TickReport
 from ..notify import Notifier
 from ..service import Daemon
-from ..simulation import InProcessChair
 from ..zenoh_config import override_listen
+
+if TYPE_CHECKING:  # the simulator (pymunk) is imported only by a run that drives one
+    from ..simulation import InProcessChair
+from . import help_of
 
 SubParsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
@@ -72,7 +74,7 @@ RESET_AT, RESET_HOLD = 0.3, 0.3
 
 def register(sub: SubParsers) -> None:
     """Add the ``run`` sub-command."""
-    p = sub.add_parser("run", help="run the controller daemon (on the chair, or with --sim)")
+    p = sub.add_parser("run", help=help_of("run"))
     p.add_argument("--config", required=True, help="the daemon's YAML config file")
     p.add_argument("--chair-id", default=None, help="override the config's chair_id")
     p.add_argument(
@@ -260,6 +262,9 @@ def simulated_chair(
     The scripted user takes the stick only after the start-up checks could pass (a stick
     deflected at switch-on would, rightly, block the chair).
     """
+    from ...sim.hil import HilConfig  # noqa: PLC0415
+    from ..simulation import InProcessChair  # noqa: PLC0415
+
     chair = InProcessChair(
         world,
         HilConfig(joystick="none", speed=speed, enable_button=enable, seed=seed),
@@ -283,6 +288,8 @@ def _run_simulated(
     load: Callable[[], LoadedConfig],
     signals: SignalThread,
 ) -> int:
+    from ...sim.hil import parse_speed  # noqa: PLC0415
+
     world = load_world(args.sim)
     speed = parse_speed(args.sim_speed)
     with (

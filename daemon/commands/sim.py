@@ -50,13 +50,14 @@ from ...sim.motor import BatteryModel, MotorConfig
 from ...sim.render import render_course, render_speed
 from ...sim.trajectory import load_trajectory
 from ...sim.world import builtin_worlds, load_world
+from . import help_of
 
 SubParsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 
 
 def register(sub: SubParsers) -> None:
     """Add the ``sim`` command group and its sub-commands."""
-    parser = sub.add_parser("sim", help="the simulator: drive a simulated chair, draw courses")
+    parser = sub.add_parser("sim", help=help_of("sim"))
     group = parser.add_subparsers(dest="sim_command", required=True, metavar="SIM_COMMAND")
     for register_one in SIM_COMMANDS:
         register_one(group)

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 from importlib import metadata
 
+from . import help_of
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``version`` sub-command."""
-    parser = sub.add_parser("version", help="print the installed versions")
+    parser = sub.add_parser("version", help=help_of("version"))
     parser.set_defaults(handler=run)
 
 

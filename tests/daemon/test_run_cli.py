@@ -54,14 +54,27 @@ def test_a_bad_config_exits_1_naming_the_file_and_key(tmp_path, capsys):
     assert "bad.yaml: envelope.v_max" in err
 
 
+#: What the daemon's process never needs: the JIT (the hardened unit forbids writable-
+#: executable memory), and what only other commands use (every module costs start-up
+#: time, seconds each under the VM tier's emulation).
+NOT_IN_THE_DAEMON = (
+    "numba",
+    "llvmlite",
+    "scipy",
+    "pymunk",
+    "matplotlib",
+    "paretochair.policies.evolve.engine",
+    "paretochair.daemon.report",
+)
+
+
 def test_the_daemon_without_sim_loads_no_jit_and_stops_on_sigterm(tmp_path):
-    # the hardened unit forbids writable-executable memory: no numba in the daemon's process
     config = write_config(tmp_path)
     script = (
         "import sys\n"
         "from paretochair.daemon.cli import main\n"
         f"code = main(['run', '--config', {str(config)!r}])\n"
-        "print('numba' in sys.modules, 'llvmlite' in sys.modules, code)\n"
+        f"print([m for m in {NOT_IN_THE_DAEMON!r} if m in sys.modules], code)\n"
     )
     proc = subprocess.Popen(
         [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -77,7 +90,7 @@ def test_the_daemon_without_sim_loads_no_jit_and_stops_on_sigterm(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert out.split() == ["False", "False", "0"]
+    assert out.split() == ["[]", "0"]
 
 
 def _sim_clock_config(tmp_path, bus):

@@ -273,7 +273,12 @@ class Frames:
     """(time, value) of every DaemonStatus frame."""
 
     def trajectory(self, world: World, truth: Trajectory) -> Trajectory:
-        """The dead-reckoned path (odometry frames), contacts from the simulator."""
+        """The dead-reckoned path (odometry frames); contacts and legs from the simulator.
+
+        The bus carries no pose, and a dead-reckoned path drifts: over a 13-minute phase
+        it passed the goal circles by and counted 4 legs where the chair drove some 30.
+        So the goals reached are the simulator's, like the contacts.
+        """
         t, v, w = self.odometry[:, 0], self.odometry[:, 1], self.odometry[:, 2]
         start = world.start
         pose = Pose(start.x, start.y, start.theta)
@@ -285,6 +290,9 @@ class Frames:
             ths.append(pose.theta)
         x, y = np.array(xs), np.array(ys)
         contact = np.interp(t, truth.t, truth.contact.astype(float)) > 0
+        # the simulator's legs at each odometry frame: its newest step at or before it
+        at = np.clip(np.searchsorted(truth.t, t, side="right") - 1, 0, max(len(truth) - 1, 0))
+        lap = truth.lap[at] if len(truth) else np.zeros(len(t), dtype=np.int64)
         return Trajectory(
             t=t,
             x=x,
@@ -293,7 +301,7 @@ class Frames:
             v=v,
             omega=w,
             contact=contact,
-            lap=count_laps(world, x, y),
+            lap=lap,
             world=world.name,
             world_sha256=truth.world_sha256,
             control_period=float(np.median(np.diff(t))) if len(t) > 1 else 0.0,
@@ -325,22 +333,6 @@ def read_frames(path: Path) -> Frames:
     return Frames(np.array(odometry).reshape(-1, 3), np.array(commands).reshape(-1, 4), status)
 
 
-def count_laps(world: World, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Laps reached so far at every sample (G first, then S, ...), as the shuttle-run counts.
-
-    A lap is one run from one end to the other, as in ``course.png`` and the problem.
-    """
-    ends = ((world.goal[0], world.goal[1]), (world.start.x, world.start.y))
-    laps = np.zeros(len(x), dtype=np.int64)
-    n = 0
-    for i in range(len(x)):
-        tx, ty = ends[n % 2]
-        if math.hypot(x[i] - tx, y[i] - ty) <= world.goal_radius:
-            n += 1
-        laps[i] = n
-    return laps
-
-
 @dataclass(frozen=True)
 class PhaseRow:
     """What one phase did, read back from the bus."""
@@ -350,7 +342,7 @@ class PhaseRow:
     policy: int | None
     """The policy the daemon drove with most (its status frames); None: none drove."""
     laps: int
-    """Legs completed in the phase (dead-reckoned)."""
+    """Legs completed in the phase (the simulator's goals reached)."""
     median: float
     """Median forward speed, m/s (odometry)."""
     power: float

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from paretochair.daemon.cli import main
-from paretochair.daemon.commands.demo import PHASES, read_frames, shipped_set_path
+from paretochair.daemon.commands.demo import PHASES, Frames, read_frames, shipped_set_path
 from paretochair.policies.selector import NearestSelector
 from paretochair.policies.setfile import read_set
-from paretochair.sim.trajectory import load_trajectory
+from paretochair.sim.trajectory import Trajectory, load_trajectory
+from paretochair.sim.world import load_world
 
 
 def test_demo_drives_through_the_daemon_and_reads_everything_back_from_the_bus(tmp_path, capsys):
@@ -65,3 +66,27 @@ def test_demo_refuses_a_broken_set_file_naming_it(tmp_path, capsys):
     bad.write_text("{not json")
     assert main(["demo", "--set", str(bad), "--out", str(tmp_path)]) == 1
     assert "bad.json" in capsys.readouterr().err
+
+
+def test_the_legs_of_a_phase_are_the_simulators_not_a_drifting_dead_reckoning():
+    # odometry that says the chair stood still at the start while the simulator saw it
+    # reach a goal every 10 s: dead reckoning would count 0 legs (a 13-minute phase of the
+    # report's switching run counted 4 of some 30 that way)
+    world = load_world("shuttle-run")
+    t = np.arange(0.0, 60.0, 0.05)
+    frames = Frames(np.column_stack([t, 0 * t, 0 * t]), np.zeros((0, 4)), [])
+    truth_t = np.arange(0.0, 60.0, 0.02)
+    zeros = np.zeros_like(truth_t)
+    truth = Trajectory(
+        t=truth_t,
+        x=zeros,
+        y=zeros,
+        theta=zeros,
+        v=zeros,
+        omega=zeros,
+        contact=np.zeros(len(truth_t), dtype=bool),
+        lap=(truth_t // 10.0).astype(np.int64),
+    )
+    traj = frames.trajectory(world, truth)
+    np.testing.assert_array_equal(traj.lap, (t // 10.0).astype(np.int64))
+    assert np.all(traj.x == world.start.x)  # the path itself stays the dead-reckoned one

@@ -59,10 +59,10 @@ from ..loop import TickReport
 from ..notify import Notifier
 from ..service import Daemon
 from ..zenoh_config import override_listen
+from . import help_of
 
 if TYPE_CHECKING:  # the simulator (pymunk) is imported only by a run that drives one
     from ..simulation import InProcessChair
-from . import help_of
 
 SubParsers: TypeAlias = "argparse._SubParsersAction[argparse.ArgumentParser]"
 

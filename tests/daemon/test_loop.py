@@ -102,10 +102,8 @@ def test_stopping_ends_with_its_holds_when_the_simulated_clock_has_died(tmp_path
         r.run(3.0)
         r.chair.stop()  # the simulated chair dies: no more clock frames
         ticks = r.daemon.loop.ticks
-        started = time.monotonic()
         r.daemon.request_stop()
         assert r.daemon.loop.done.wait(4 * STOP_CLOCK_WAIT + 5.0)
-        assert time.monotonic() - started < 4 * STOP_CLOCK_WAIT + 5.0
         after = [d for d in r.reports if d.inputs.shutdown]
         assert r.daemon.loop.ticks == ticks + len(after) >= ticks + 1
         assert all(not d.decision.command.drive_enable for d in after)

@@ -56,10 +56,10 @@ from .zones import (
     REACH_SLACK,
     AgedReading,
     ObstacleGeometry,
+    Paths,
     Shape,
     View,
     blind_motion,
-    path_poses,
     point_speed,
     segment_windows,
     stopping_scale,
@@ -140,6 +140,7 @@ class SafetyEnvelope:
         self._shape = Shape.of(chair.footprint)
         self._inflated = Shape.of(chair.footprint, zones.inflation)
         self._radius = self._inflated.bounding_radius
+        self._paths = Paths(self._radius, zones.path_step, zones.lookahead)
         # pressing a point already inside the inflated outline is tolerated only this deep
         self._press_limit = max(zones.inflation - PRESS_TOLERANCE, 0.0)
         self._tail = tail_points(self._shape)
@@ -325,8 +326,10 @@ class SafetyEnvelope:
         else:
             v, w = 0.0, 0.0
             a, alpha = chair.hold_decel, chair.hold_alpha_decel
-        self._v_expected += float(np.clip(v - self._v_expected, -a * dt, a * dt))
-        self._omega_expected += float(np.clip(w - self._omega_expected, -alpha * dt, alpha * dt))
+        # min/max, not np.clip: the same value for the finite commands that reach here,
+        # at a fraction of the cost (twice a tick)
+        self._v_expected += min(max(v - self._v_expected, -a * dt), a * dt)
+        self._omega_expected += min(max(w - self._omega_expected, -alpha * dt), alpha * dt)
 
     def _aged_readings(
         self, inp: TickInput, more_driven: float = 0.0, more_turned: float = 0.0
@@ -336,6 +339,7 @@ class SafetyEnvelope:
         zones = self._env.zones
         full = self._chair.laser.range
         out = []
+        moved: dict[float, tuple[float, float]] = {}  # the segments of a frame share a stamp
         for i, r in enumerate(inp.ranges):
             if r is None or not r.valid:
                 out.append(AgedReading(i, 0.0, 0.0, False))
@@ -343,7 +347,10 @@ class SafetyEnvelope:
             if r.distance >= full * 0.999:
                 out.append(AgedReading(i, full, 0.0, True))
                 continue
-            driven, turned = self.odometer.since(r.stamp)
+            since = moved.get(r.stamp)
+            if since is None:
+                since = moved[r.stamp] = self.odometer.since(r.stamp)
+            driven, turned = since
             driven, turned = driven + more_driven, turned + more_turned
             d = r.distance - driven * (1.0 + zones.odometry_error)
             out.append(AgedReading(i, max(d, 0.0), turned, False))
@@ -355,8 +362,8 @@ class SafetyEnvelope:
         """The zone check's obstacle points: the newest readings, plus the side memory."""
         full = self._chair.laser.range * 0.999
         stamps = [r.stamp for r in inp.ranges if r is not None]
-        if stamps:
-            newest = max(stamps)
+        newest = max(stamps, default=None)
+        if newest is not None and self._sides.takes(newest):  # a new frame: remember it
             ranges = np.array(
                 [
                     np.nan
@@ -379,7 +386,7 @@ class SafetyEnvelope:
         need = stopping_travel(
             v, w, self._radius, self._react_hard, chair.hold_decel, chair.hold_alpha_decel
         )
-        poses = path_poses(v, w, self._radius, zones.path_step, need + zones.margin)
+        poses = self._paths.poses(v, w, need + zones.margin)
         found = sweep(poses, points, owners, self._inflated, zones.path_step, self._press_limit)
         if found.free >= need + zones.margin:
             return None
@@ -421,7 +428,7 @@ class SafetyEnvelope:
         travel = stopping_travel(
             v, w, self._radius, self._react_comfort, zones.comfort_decel, self._chair.alpha_max
         )
-        poses = path_poses(v, w, self._radius, zones.path_step, max(travel, 2 * zones.path_step))
+        poses = self._paths.poses(v, w, max(travel, 2 * zones.path_step))
         retrace = self.odometer.retrace_poses()
         return blind_motion(
             poses, self._tail, self._shape, retrace, self._env.retrace.tolerance, self._view
@@ -432,7 +439,7 @@ class SafetyEnvelope:
     ) -> tuple[float, str | None]:
         """The scale the zones allow for (v, ω) along its arc, and what limits it."""
         zones, chair = self._env.zones, self._chair
-        poses = path_poses(v, w, self._radius, zones.path_step, zones.lookahead)
+        poses = self._paths.poses(v, w, zones.lookahead)
         found = sweep(poses, points, owners, self._inflated, zones.path_step, self._press_limit)
         s_comfort = stopping_scale(
             v,
@@ -589,7 +596,7 @@ class SafetyEnvelope:
         need = stopping_travel(
             v, w, self._radius, reaction, chair.hold_decel, chair.hold_alpha_decel
         )
-        poses = path_poses(v, w, self._radius, zones.path_step, need + margin)
+        poses = self._paths.poses(v, w, need + margin)
         found = sweep(poses, points, owners, self._inflated, zones.path_step, self._press_limit)
         if found.free >= need + margin:
             return 1.0, None

@@ -42,7 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .retrace import Pose
-from .zones import SegmentWindow, View
+from .zones import SegmentWindow, View, columns
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -57,7 +57,7 @@ def to_frame(points: FloatArray, pose: Pose) -> FloatArray:
     """Odometry-frame ``points`` (N, 2) in the chair frame at ``pose``."""
     c, s = math.cos(pose.theta), math.sin(pose.theta)
     dx, dy = points[:, 0] - pose.x, points[:, 1] - pose.y
-    return np.column_stack((c * dx + s * dy, -s * dx + c * dy))
+    return columns(c * dx + s * dy, -s * dx + c * dy)
 
 
 class SideMemory:
@@ -94,10 +94,17 @@ class SideMemory:
         self._last: float | None = None
         # one row per kept point, oldest first: x, y (odometry frame), segment, path when seen
         self._kept = np.zeros((0, 4))
+        # the kept points in the chair frame at a pose, and their distances from the chair:
+        # asked for twice a tick at the same pose (the zone check's points, the nearest)
+        self._local: tuple[Pose, FloatArray, FloatArray, FloatArray] | None = None
+
+    def takes(self, stamp: float) -> bool:
+        """A range frame stamped ``stamp`` is new to the memory (:meth:`observe` uses it)."""
+        return self._path > 0.0 and (self._last is None or stamp > self._last)
 
     def observe(self, stamp: float, pose: Pose, path: float, ranges: FloatArray) -> None:
         """A new range frame taken at ``pose`` (ranges per segment: inf free, nan invalid)."""
-        if self._path <= 0.0 or (self._last is not None and stamp <= self._last):
+        if not self.takes(stamp):
             return
         self._last = stamp
         mx, my = self._view.mount
@@ -155,16 +162,24 @@ class SideMemory:
         """Distance from the chair at ``pose`` to the nearest point kept, in view or not, m."""
         if not len(self._kept):
             return math.inf
-        local = to_frame(self._kept[:, :2], pose)
-        return float(np.min(np.hypot(local[:, 0], local[:, 1])))
+        _, distance = self._at(pose)
+        return float(distance.min())
 
     def points(self, pose: Pose) -> tuple[FloatArray, FloatArray]:
         """Remembered points now out of view and within reach, in the current chair frame."""
         arr = self._kept
         if not len(arr):
             return np.zeros((0, 2)), np.zeros(0)
-        local = to_frame(arr[:, :2], pose)
-        keep = ~self._view.sees(local[:, 0], local[:, 1]) & (
-            np.hypot(local[:, 0], local[:, 1]) <= self._reach
-        )
+        local, distance = self._at(pose)
+        keep = ~self._view.sees(local[:, 0], local[:, 1]) & (distance <= self._reach)
         return local[keep], arr[keep, 2]
+
+    def _at(self, pose: Pose) -> tuple[FloatArray, FloatArray]:
+        """The kept points in the chair frame at ``pose`` and their distances from it."""
+        cached = self._local
+        if cached is not None and cached[0] is pose and cached[1] is self._kept:
+            return cached[2], cached[3]
+        local = to_frame(self._kept[:, :2], pose)
+        distance = np.hypot(local[:, 0], local[:, 1])
+        self._local = (pose, self._kept, local, distance)
+        return local, distance

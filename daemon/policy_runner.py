@@ -201,8 +201,8 @@ class PolicyRunner:
         act = actions[self.active]
         v, w = float(act[0]), float(act[1])
         tol = 1e-9 * (1.0 + np.abs(self._high))
-        inside = np.all(act >= self._low - tol) and np.all(act <= self._high + tol)
-        self.output_ok = bool(np.all(np.isfinite(act)) and inside)
+        inside = (act >= self._low - tol).all() and (act <= self._high + tol).all()
+        self.output_ok = bool(np.isfinite(act).all() and inside)
         self.output = (v, w) if self.output_ok else (math.nan, math.nan)
         return applied, switched
 

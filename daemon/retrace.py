@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from .zones import columns
+
 FloatArray = npt.NDArray[np.float64]
 
 #: History kept for ageing readings, s (readings older than this are stale anyway).
@@ -154,7 +156,7 @@ class Odometer:
         p = self.pose
         c, s = math.cos(p.theta), math.sin(p.theta)
         dx, dy = wx - p.x, wy - p.y
-        return np.column_stack((c * dx + s * dy, -s * dx + c * dy))
+        return columns(c * dx + s * dy, -s * dx + c * dy)
 
     def retrace_poses(self) -> FloatArray:
         """(R, 3) the kept footprint poses in the *current* chair frame."""
@@ -169,7 +171,7 @@ class Odometer:
         kept = self._kept_array
         dx, dy = kept[:, 0] - p.x, kept[:, 1] - p.y
         c, s = math.cos(p.theta), math.sin(p.theta)
-        local = np.column_stack((c * dx + s * dy, -s * dx + c * dy, kept[:, 2] - p.theta))
+        local = columns(c * dx + s * dy, -s * dx + c * dy, kept[:, 2] - p.theta)
         local.flags.writeable = False
         self._local = (p, local)
         return local

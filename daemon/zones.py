@@ -42,6 +42,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -224,26 +225,43 @@ class ObstacleGeometry:
                     for r in widened
                 ]
             ).ravel()
-            extra_units = np.column_stack((np.cos(edges), np.sin(edges)))
+            extra_units = columns(np.cos(edges), np.sin(edges))
             extra_touch = self._shape.exit_distance((self._mount[0], self._mount[1]), edges)
-        chunks: list[FloatArray] = []
+        # every reading's bearings (its window, then its two widened edges) in one array,
+        # so that the points are a few whole-array operations, not a few per reading
+        units: list[FloatArray] = []
+        touch: list[FloatArray] = []
         counts: list[int] = []
         k = 0
         for reading in chosen:
             i = reading.index
-            # never closer than the outline: "at 0 m" means touching, not inside the chair
-            reach = np.maximum(reading.distance, self._touch[i])
-            chunks.append(self._mount + reach[:, None] * self._units[i])
-            n = len(reach)
+            units.append(self._units[i])
+            touch.append(self._touch[i])
+            n = len(self._touch[i])
             if reading.widen > 1e-9:
-                pair = slice(2 * k, 2 * k + 2)
-                reach_e = np.maximum(reading.distance, extra_touch[pair])
-                chunks.append(self._mount + reach_e[:, None] * extra_units[pair])
+                units.append(extra_units[2 * k : 2 * k + 2])
+                touch.append(extra_touch[2 * k : 2 * k + 2])
                 n += 2
                 k += 1
             counts.append(n)
-        owners = np.repeat(np.array([float(r.index) for r in chosen]), counts)
-        return np.concatenate(chunks), owners
+        distance = np.array([r.distance for r in chosen]).repeat(counts)
+        # never closer than the outline: "at 0 m" means touching, not inside the chair
+        reach = np.maximum(distance, np.concatenate(touch))
+        points: FloatArray = self._mount + reach[:, None] * np.concatenate(units)
+        owners = np.array([float(r.index) for r in chosen]).repeat(counts)
+        return points, owners
+
+
+def columns(*cols: npt.NDArray[np.floating[Any]]) -> FloatArray:
+    """The 1-D arrays ``cols`` (of one length) as the columns of one new (n, k) array.
+
+    What ``np.column_stack`` gives for 1-D arrays, without its generality: this is called
+    several times a tick.
+    """
+    out = np.empty((len(cols[0]), len(cols)))
+    for j, col in enumerate(cols):
+        out[:, j] = col
+    return out
 
 
 def point_speed(v: float, omega: float, radius: float) -> float:
@@ -268,7 +286,48 @@ def path_poses(v: float, omega: float, radius: float, step: float, length: float
     else:
         rho = v / omega
         x, y = rho * np.sin(theta), rho * (1.0 - np.cos(theta))
-    return np.column_stack((x, y, theta))
+    return columns(x, y, theta)
+
+
+class Paths:
+    """:func:`path_poses` of one footprint at one step, remembered for the commands asked
+    for lately: a tick asks for the arc of one command several times, over several
+    lengths (the blind check, the zones, the driven check; the steering's tries).
+
+    Every arc is computed to at least ``least`` metres and a shorter one is its prefix,
+    which is exactly what :func:`path_poses` would compute for it (pose k is at k steps
+    whatever the length). The arrays are read-only.
+
+    Args:
+        radius: The footprint's bounding radius, m.
+        step: Travel of the fastest point between poses, m.
+        least: Length every arc is computed to at least, m.
+        size: Commands remembered.
+    """
+
+    def __init__(self, radius: float, step: float, least: float, size: int = 16) -> None:
+        self._radius = radius
+        self._step = step
+        self._least = least
+        self._size = size
+        self._arcs: dict[tuple[float, float], FloatArray] = {}
+
+    def __len__(self) -> int:
+        """Commands remembered now."""
+        return len(self._arcs)
+
+    def poses(self, v: float, omega: float, length: float) -> FloatArray:
+        """``path_poses(v, omega, radius, step, length)``."""
+        key = (v, omega)
+        arc = self._arcs.get(key)
+        k = math.ceil(length / self._step)
+        if arc is None or (len(arc) > 1 and len(arc) < k + 1):
+            arc = path_poses(v, omega, self._radius, self._step, max(length, self._least))
+            arc.flags.writeable = False
+            if len(self._arcs) >= self._size:
+                self._arcs.clear()
+            self._arcs[key] = arc
+        return arc if len(arc) == 1 else arc[: k + 1]
 
 
 def _in_pose_frames(points: FloatArray, poses: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -322,18 +381,18 @@ def sweep(
     near = points[idx]
     dx = near[None, :, 0] - poses[1:, 0:1]
     dy = near[None, :, 1] - poses[1:, 1:2]
-    rows, cols = np.nonzero(dx * dx + dy * dy <= bound * bound)
+    rows, cols = (dx * dx + dy * dy <= bound * bound).nonzero()
     if len(rows) == 0:
         return Sweep(math.inf, None, math.inf)
-    # the start pose is (0, 0, 0): its frame is the chair's
-    x0, y0 = _in_pose_frames(near, poses[:1])
-    start = np.maximum(shape.depth(x0, y0)[0], 0.0)
+    # the start pose is (0, 0, 0) (pose 0 of path_poses): its frame is the chair's, the
+    # points are in it as they are
+    start = np.maximum(shape.depth(near[:, 0], near[:, 1]), 0.0)
     allowed = np.maximum(np.minimum(start + PRESS_TOLERANCE, limit), start)
     c, s = np.cos(poses[1:, 2]), np.sin(poses[1:, 2])
     px, py = dx[rows, cols], dy[rows, cols]
     cr, sr = c[rows], s[rows]
     depth = shape.depth(cr * px + sr * py, -sr * px + cr * py)
-    hits = np.flatnonzero(depth > allowed[cols])
+    (hits,) = (depth > allowed[cols]).nonzero()
     if len(hits) == 0:
         return Sweep(math.inf, None, math.inf)
     first = hits[0]  # (row, col) pairs come in row-major order: the first pose, then column
@@ -356,17 +415,17 @@ def _within_reach(poses: FloatArray, points: FloatArray, bound: float, step: flo
     cx, cy = poses[:, 0], poses[:, 1]
     end_x, end_y = float(cx[-1]), float(cy[-1])
     if abs(end_y) < 1e-9:  # (nearly) straight along x
-        dev = float(np.max(np.abs(cy)))
+        dev = float(np.abs(cy).max())
         off = np.abs(y)
         slack = bound + dev + 1e-9
     else:
         # the arc's centre (0, rho) through the start and the end: x² + (y - rho)² = rho²
         rho = (end_x * end_x + end_y * end_y) / (2.0 * end_y)
-        dev = float(np.max(np.abs(np.hypot(cx, cy - rho) - abs(rho))))
+        dev = float(np.abs(np.hypot(cx, cy - rho) - abs(rho)).max())
         off = np.abs(np.hypot(x, y - rho) - abs(rho))
         slack = bound + dev + 1e-9 * (1.0 + abs(rho))
     keep = (x * x + y * y <= reach * reach) & (off <= slack)
-    found: IntArray = np.flatnonzero(keep)
+    found: IntArray = keep.nonzero()[0]
     return found
 
 
@@ -467,13 +526,17 @@ def blind_motion(
     c, s = np.cos(poses[1:, 2:3]), np.sin(poses[1:, 2:3])
     wx = (poses[1:, 0:1] + c * tail[None, :, 0] - s * tail[None, :, 1]).ravel()
     wy = (poses[1:, 1:2] + s * tail[None, :, 0] + c * tail[None, :, 1]).ravel()
-    outside = (shape.depth(wx, wy) < -tolerance) & (wx < -tolerance) & ~view.sees(wx, wy)
+    # the view (an arctan2 per point) only for the points outside and behind the axle
+    behind = (shape.depth(wx, wy) < -tolerance) & (wx < -tolerance)
+    if not behind.any():
+        return False
+    wx, wy = wx[behind], wy[behind]
+    outside = ~view.sees(wx, wy)
     if not outside.any():
         return False
     if len(retrace) == 0:
         return True
-    px, py = wx[outside], wy[outside]
-    pts = np.column_stack((px, py))
+    pts = columns(wx[outside], wy[outside])
     x, y = _in_pose_frames(pts, retrace)
     covered = (shape.depth(x, y) >= -tolerance).any(axis=0)
     return not bool(covered.all())

@@ -17,6 +17,7 @@ from paretochair.daemon.config import (
 from paretochair.daemon.zones import (
     AgedReading,
     ObstacleGeometry,
+    Paths,
     Shape,
     View,
     blind_motion,
@@ -112,6 +113,37 @@ def test_a_turned_heading_widens_the_window():
     assert spread(wide) == pytest.approx(spread(plain) + 0.4)
 
 
+@pytest.mark.parametrize("footprint", [CIRCLE, RECT], ids=["circle", "rectangle"])
+def test_the_points_are_each_readings_window_then_its_widened_edges_in_reading_order(footprint):
+    """The points of several readings at once, against one reading at a time built from
+    the windows (the order matters: a sweep reports the segment of the first point hit)."""
+    shape = Shape.of(footprint, 0.05)
+    step = math.radians(2.0)
+    readings = (
+        AgedReading(0, 0.8, 0.1, False),
+        AgedReading(1, 3.9, 0.0, True),  # free: no points
+        AgedReading(2, 0.0, 0.0, False),  # touching: the outline itself
+        AgedReading(3, 1.3, 0.0, False),
+        AgedReading(4, 0.05, 0.3, False),  # inside the outline on some bearings
+    )
+    mount = LASER.mount
+    want_points, want_owners = [], []
+    for r in readings:
+        if r.free:
+            continue
+        w = segment_windows(LASER)[r.index]
+        bearings = list(np.linspace(w.low, w.high, max(2, math.ceil((w.high - w.low) / step) + 1)))
+        if r.widen > 0:
+            bearings += [w.low - r.widen, w.high + r.widen]
+        for b in bearings:
+            reach = max(r.distance, float(shape.exit_distance(mount, np.array([b]))[0]))
+            want_points.append((mount[0] + reach * math.cos(b), mount[1] + reach * math.sin(b)))
+            want_owners.append(r.index)
+    points, owners = geometry(shape).points(readings)
+    np.testing.assert_allclose(points, np.array(want_points), rtol=0, atol=1e-12)
+    assert owners.tolist() == want_owners
+
+
 def test_path_poses_integrate_arcs_exactly():
     poses = path_poses(0.5, 0.5, 0.3, 0.01, 0.5)
     x, y, th = poses[-1]
@@ -120,6 +152,21 @@ def test_path_poses_integrate_arcs_exactly():
     assert y == pytest.approx(rho * (1 - math.cos(th)))
     assert np.all(np.diff(poses[:, 2]) > 0)
     assert path_poses(0.0, 0.0, 0.3, 0.01, 0.5).shape == (1, 3)
+
+
+def test_remembered_arcs_are_exactly_the_arcs_path_poses_computes():
+    """Whatever the order of the lengths asked for (shorter ones are prefixes of a
+    longer arc computed before), the same poses, bit for bit; the cache stays bounded."""
+    rng = np.random.default_rng(7)
+    paths = Paths(0.4, 0.02, 1.2, size=4)
+    commands = [(0.0, 0.0), (0.3, 0.0), (0.5, -0.4), (-0.2, 0.3), (0.0, 0.6), (0.4, 1e-10)]
+    for _ in range(300):
+        v, w = commands[rng.integers(len(commands))]
+        length = float(rng.uniform(0.0, 2.5))
+        got = paths.poses(v, w, length)
+        assert np.array_equal(got, path_poses(v, w, 0.4, 0.02, length))
+        assert not got.flags.writeable
+    assert len(paths) <= 4
 
 
 def test_a_wall_ahead_is_hit_after_its_distance_minus_the_chair():

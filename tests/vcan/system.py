@@ -313,9 +313,13 @@ def paretochair(*args: str) -> list[str]:
 # --------------------------------------------------------------------------- calibration
 
 
-#: The share of the pair's serialised speed the sim runs at (each has a core of its own,
-#: less what candump, this recorder and the caregiver take).
-HEADROOM = 0.8
+#: The share of the pair's serialised speed the sim runs at. Apart, each has a core of its
+#: own, but the daemon process does more than the in-process pair measured (real SocketCAN
+#: frames through its reader, the authenticated profile's MACs, Zenoh) and shares the VM's
+#: two cores with candump, this recorder and the caregiver. Measured under TCG on the CI
+#: machine (issue #14): at 0.8 (0.41x real time) the 2-minute soak had 171 gaps of more than
+#: three command periods, at 0.4 (0.25x) still 44, and the soak alone took 13 minutes.
+HEADROOM = 0.4
 
 
 @functools.cache

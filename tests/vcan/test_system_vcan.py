@@ -43,8 +43,10 @@ from .system import (
 )
 
 #: Opt-in (``PARETOCHAIR_VCAN_SYSTEM=1 bash .ci/vcan``): under TCG on the 2-core CI machine
-#: each of its Python processes took 3-4 wall minutes to start and the sim ran at 0.16x
-#: real time, so the module does not fit the tier's 20 minutes yet (issue #14).
+#: its Python processes take 44-95 wall seconds to start, and the daemon process cannot keep
+#: its 50 Hz on the simulated clock even at 0.25x real time (44 gaps of more than three
+#: command periods in the 2-minute soak, which alone took 13 minutes), so the module does
+#: not fit the tier's 20 minutes here (issue #14, blocked on this machine: no KVM).
 #: The fixture's start-up counts against the first test's time-out: a generous one.
 pytestmark = [pytest.mark.system, pytest.mark.timeout(7200)]
 

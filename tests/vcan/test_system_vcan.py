@@ -46,7 +46,7 @@ from .system import (
 #: its Python processes take 44-95 wall seconds to start, and the daemon process cannot keep
 #: its 50 Hz on the simulated clock even at 0.25x real time (44 gaps of more than three
 #: command periods in the 2-minute soak, which alone took 13 minutes), so the module does
-#: not fit the tier's 20 minutes here (issue #14, blocked on this machine: no KVM).
+#: not fit the tier's 20 minutes here (issue #14; KVM hangs at boot here, DESIGN.md §8).
 #: The fixture's start-up counts against the first test's time-out: a generous one.
 pytestmark = [pytest.mark.system, pytest.mark.timeout(7200)]
 
